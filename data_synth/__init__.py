@@ -1,0 +1,1 @@
+"""Synthetic guidance-camera images of the mixed line (pyrender, headless via OSMesa)."""

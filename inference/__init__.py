@@ -1,0 +1,1 @@
+"""The locate pipeline: guidance image -> corners -> pose -> gripper targets."""

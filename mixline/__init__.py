@@ -1,0 +1,1 @@
+"""mixline: vision guidance for a mixed-line inspection cell."""

@@ -1,0 +1,140 @@
+"""The cell at run time: its cameras, calibration, robot and conveyor as arrays, and
+the gripper-target chain of cell.md (paper eq. 2-3).
+
+    T_base_robot @ T_robot_eih @ T_eih_object = T_base_eth @ T_eth_object
+    T_eih_object = T_eih_target @ inv(T_object_target)
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from mixline import se3
+from mixline.camera import Camera
+from mixline.config import CONFIG_DIR, CellConfig, Product, load_cell
+from mixline.robot import Robot
+
+
+@dataclass(frozen=True)
+class Cell:
+    """One inspection cell.
+
+    guidance, inspection: the eye-to-hand (eth) and eye-in-hand (eih) cameras.
+    T_base_eth, T_robot_eih: (4, 4) hand-eye calibration, mm.
+    T_base_belt: (4, 4) belt frame (x along travel, z up, belt surface at z = 0), mm.
+    usable_area_mm: (2, 2) [[x_min, x_max], [y_min, y_max]] in the belt frame.
+    light_screen_tolerance_mm: how far a measured width or height may be from a type's.
+    """
+
+    guidance: Camera
+    inspection: Camera
+    T_base_eth: np.ndarray
+    T_robot_eih: np.ndarray
+    robot: Robot
+    T_base_belt: np.ndarray
+    usable_area_mm: np.ndarray
+    light_screen_tolerance_mm: float
+
+    @classmethod
+    def from_config(cls, cfg: CellConfig) -> Cell:
+        return cls(
+            guidance=cfg.cameras.guidance.camera(),
+            inspection=cfg.cameras.inspection.camera(),
+            T_base_eth=cfg.T_base_eth.T,
+            T_robot_eih=cfg.T_robot_eih.T,
+            robot=cfg.robot.robot(),
+            T_base_belt=cfg.conveyor.T_base_belt.T,
+            usable_area_mm=np.array([cfg.conveyor.usable_area.x_mm, cfg.conveyor.usable_area.y_mm]),
+            light_screen_tolerance_mm=cfg.light_screen.tolerance_mm,
+        )
+
+    @classmethod
+    def load(cls, path: Path | str = CONFIG_DIR / "cell.yaml") -> Cell:
+        return cls.from_config(load_cell(path))
+
+
+@dataclass(frozen=True)
+class TargetSolution:
+    """The gripper pose for one target and whether the robot can take it.
+
+    T_base_robot: (4, 4) flange pose, mm. joints_rad: (6,) or None when unreachable.
+    """
+
+    name: str
+    T_base_robot: np.ndarray
+    joints_rad: np.ndarray | None
+    reachable: bool
+    reason: str = ""
+
+
+def T_eih_object(T_eih_target: np.ndarray, T_object_target: np.ndarray) -> np.ndarray:
+    """Where the product must sit in the inspection camera (4, 4), mm (paper eq. 3)."""
+    return se3.compose(T_eih_target, se3.invert(T_object_target))
+
+
+def gripper_pose(
+    T_base_eth: np.ndarray,
+    T_eth_object: np.ndarray,
+    T_object_target: np.ndarray,
+    T_eih_target: np.ndarray,
+    T_robot_eih: np.ndarray,
+) -> np.ndarray:
+    """``T_base_robot`` (4, 4), mm, that shows the target to the inspection camera as preset.
+
+    T_base_robot = T_base_eth @ T_eth_object @ inv(T_eih_object) @ inv(T_robot_eih)
+    (paper eq. 2), all inputs (4, 4) in mm.
+    """
+    return se3.compose(
+        T_base_eth,
+        T_eth_object,
+        se3.invert(T_eih_object(T_eih_target, T_object_target)),
+        se3.invert(T_robot_eih),
+    )
+
+
+def product_targets(
+    cell: Cell, product: Product, T_eth_object: np.ndarray, seed_rad: np.ndarray | None = None
+) -> list[TargetSolution]:
+    """Gripper pose and IK for every target of ``product`` seen at ``T_eth_object`` (4, 4, mm).
+
+    Targets are solved in the catalogue's order, each seeded with the previous reachable
+    solution (the robot visits them in turn), the first with ``seed_rad`` or home.
+    """
+    seed = cell.robot.home_rad if seed_rad is None else seed_rad
+    out = []
+    for target in product.targets:
+        T_base_robot = gripper_pose(
+            cell.T_base_eth,
+            T_eth_object,
+            target.T_object_target.T,
+            target.T_eih_target.T,
+            cell.T_robot_eih,
+        )
+        ik = cell.robot.ik(T_base_robot, seed)
+        out.append(
+            TargetSolution(target.name, T_base_robot, ik.joints_rad, ik.reachable, ik.reason)
+        )
+        if ik.reachable:
+            seed = ik.joints_rad
+    return out
+
+
+def T_belt_object_on_belt(product: Product, xy_mm: np.ndarray, yaw_rad: float) -> np.ndarray:
+    """Pose (4, 4) of a unit standing flat on the belt, in the belt frame, mm.
+
+    xy_mm: (2,) where the centre of its top plate is, over the belt. yaw_rad: rotation of
+    the object's x axis from the belt's x axis (travel) about the belt normal.
+    """
+    x, y = se3.as_array("xy_mm", xy_mm, (2,))
+    centre = se3.translation([-product.width_mm / 2, -product.depth_mm / 2, 0.0])
+    return se3.compose(se3.make_T(se3.Rz(yaw_rad), [x, y, product.height_mm]), centre)
+
+
+def footprint_in_area(product: Product, T_belt_object: np.ndarray, area_mm: np.ndarray) -> bool:
+    """True when the unit's whole footprint lies inside area_mm (2, 2) of the belt frame."""
+    xy = se3.transform_points(T_belt_object, product.top_plate_corners_mm)[:, :2]
+    lo, hi = np.asarray(area_mm).T
+    return bool(np.all(xy >= lo - 1e-9) and np.all(xy <= hi + 1e-9))

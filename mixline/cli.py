@@ -1,0 +1,302 @@
+"""The ``mixline`` command line.
+
+    mixline cycle [--product NAME] [--x-mm X --y-mm Y --yaw-deg A] [--json]
+    mixline robot fk --joints-deg q1,...,q6
+    mixline robot ik --pose-json FILE [--seed-deg q1,...,q6]
+    mixline identify --light-screen W,H
+    mixline targets --product NAME --object-pose-json FILE
+
+Results go to stdout as JSON (``cycle`` prints a table unless ``--json``). Bad input
+gives one line on stderr and exit code 2. Lengths in mm, angles in degrees; RPY is the
+paper's (Rz, Ry, Rx).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import re
+import sys
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from mixline import se3
+from mixline.cell import Cell, T_belt_object_on_belt, TargetSolution, product_targets
+from mixline.config import CONFIG_DIR, Catalogue, load_catalogue
+from mixline.identify import identify
+from mixline.yamlio import ConfigError
+
+EXIT_BAD_INPUT = 2
+
+
+class UsageError(ValueError):
+    """Bad input on the command line or in a file it names."""
+
+
+# -- small parsers ----------------------------------------------------------------------
+
+
+def _floats(text: str, n: int, what: str) -> np.ndarray:
+    parts = [p for p in re.split(r"[,\s]+", text.strip()) if p]
+    try:
+        values = np.array([float(p) for p in parts])
+    except ValueError:
+        raise UsageError(
+            f"{what}: expected {n} numbers separated by commas, got {text!r}"
+        ) from None
+    if values.size != n or not np.all(np.isfinite(values)):
+        raise UsageError(f"{what}: expected {n} finite numbers, got {text!r}")
+    return values
+
+
+def _read_json(path: str, what: str) -> Any:
+    try:
+        text = sys.stdin.read() if path == "-" else Path(path).read_text(encoding="utf-8")
+    except OSError as exc:
+        raise UsageError(f"{what}: cannot read {path} ({exc.strerror})") from None
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise UsageError(f"{what}: {path} is not JSON ({exc.msg} at line {exc.lineno})") from None
+
+
+def _pose_from_json(data: Any, key: str, what: str) -> np.ndarray:
+    """A pose from ``{key: 4x4}``, ``{"xyz_mm": .., "rpy_deg": ..}`` or a bare 4x4 list."""
+    if isinstance(data, dict) and key in data:
+        matrix = data[key]
+    elif isinstance(data, dict) and {"xyz_mm", "rpy_deg"} <= data.keys():
+        try:
+            return se3.T_from_xyz_rpy_deg(data["xyz_mm"], data["rpy_deg"])
+        except ValueError as exc:
+            raise UsageError(f"{what}: {exc}") from None
+    elif isinstance(data, list):
+        matrix = data
+    else:
+        raise UsageError(
+            f'{what}: expected {{"{key}": 4x4}} or {{"xyz_mm": [..], "rpy_deg": [..]}}'
+        )
+    try:
+        return se3.orthonormalise_T(se3.as_array(key, matrix, (4, 4)))
+    except ValueError as exc:
+        raise UsageError(f"{what}: {key}: {exc}") from None
+
+
+# -- output -----------------------------------------------------------------------------
+
+
+def _clean(value: Any) -> Any:
+    if isinstance(value, np.ndarray):
+        return _clean(value.tolist())
+    if isinstance(value, (list, tuple)):
+        return [_clean(v) for v in value]
+    if isinstance(value, dict):
+        return {k: _clean(v) for k, v in value.items()}
+    if isinstance(value, (float, np.floating)):
+        v = round(float(value), 12)  # drops 1e-17 noise, keeps FK -> IK round trips exact
+        return 0.0 if v == 0 else v
+    if isinstance(value, np.bool_):
+        return bool(value)
+    return value
+
+
+def _dumps(obj: Any) -> str:
+    """JSON with number lists on one line each (4x4 matrices read as rows)."""
+    text = json.dumps(_clean(obj), indent=2)
+    return re.sub(
+        r"\[\s+([-0-9.eE,\s]+?)\s+\]", lambda m: "[" + re.sub(r"\s+", " ", m[1]) + "]", text
+    )
+
+
+def _pose_json(T: np.ndarray) -> dict:
+    xyz, rpy = se3.xyz_rpy_deg_from_T(T)
+    return {"xyz_mm": xyz, "rpy_deg": rpy}
+
+
+def _target_json(sol: TargetSolution) -> dict:
+    return {
+        "name": sol.name,
+        "T_base_robot": sol.T_base_robot,
+        **_pose_json(sol.T_base_robot),
+        "joints_deg": None if sol.joints_rad is None else np.degrees(sol.joints_rad),
+        "reachable": sol.reachable,
+        **({} if sol.reachable else {"reason": sol.reason}),
+    }
+
+
+# -- commands ---------------------------------------------------------------------------
+
+
+def cmd_robot_fk(args: argparse.Namespace, cell: Cell) -> dict:
+    q = np.radians(_floats(args.joints_deg, 6, "--joints-deg"))
+    T = cell.robot.fk(q)
+    return {"T_base_robot": T, **_pose_json(T), "within_limits": cell.robot.within_limits(q)}
+
+
+def cmd_robot_ik(args: argparse.Namespace, cell: Cell) -> dict:
+    T = _pose_from_json(_read_json(args.pose_json, "--pose-json"), "T_base_robot", "--pose-json")
+    seed = None if args.seed_deg is None else np.radians(_floats(args.seed_deg, 6, "--seed-deg"))
+    result = cell.robot.ik(T, seed)
+    out: dict[str, Any] = {
+        "joints_deg": None if result.joints_rad is None else np.degrees(result.joints_rad),
+        "reachable": result.reachable,
+    }
+    if not result.reachable:
+        out["reason"] = result.reason
+    return out
+
+
+def cmd_identify(args: argparse.Namespace, cell: Cell, catalogue: Catalogue) -> dict:
+    w, h = _floats(args.light_screen, 2, "--light-screen")
+    m = identify(catalogue, w, h, cell.light_screen_tolerance_mm)
+    return {
+        "product": m.product.name,
+        "measured_mm": [w, h],
+        "nominal_mm": [m.product.width_mm, m.product.height_mm],
+        "distance_mm": m.distance_mm,
+        "tolerance_mm": cell.light_screen_tolerance_mm,
+    }
+
+
+def cmd_targets(args: argparse.Namespace, cell: Cell, catalogue: Catalogue) -> dict:
+    product = _product(catalogue, args.product)
+    data = _read_json(args.object_pose_json, "--object-pose-json")
+    T_eth_object = _pose_from_json(data, "T_eth_object", "--object-pose-json")
+    sols = product_targets(cell, product, T_eth_object)
+    return {"product": product.name, "targets": [_target_json(s) for s in sols]}
+
+
+def cmd_cycle(args: argparse.Namespace, cell: Cell, catalogue: Catalogue) -> dict:
+    """One cell cycle on the bundled defaults. For now the unit's pose is given (placed
+    on the belt), not yet measured: the guidance image and the corner network come later."""
+    product = _product(catalogue, args.product)
+    T_belt_object = T_belt_object_on_belt(product, [args.x_mm, args.y_mm], np.radians(args.yaw_deg))
+    T_eth_object = se3.compose(se3.invert(cell.T_base_eth), cell.T_base_belt, T_belt_object)
+    uv = cell.guidance.project(se3.transform_points(T_eth_object, product.top_plate_corners_mm))
+    sols = product_targets(cell, product, T_eth_object)
+    return {
+        "product": product.name,
+        "placement": {"belt_xy_mm": [args.x_mm, args.y_mm], "yaw_deg": args.yaw_deg},
+        "T_eth_object": T_eth_object,
+        "corners_uv_px": uv,
+        "corners_in_image": bool(np.all(cell.guidance.in_image(uv))),
+        "targets": [_target_json(s) for s in sols],
+    }
+
+
+def _product(catalogue: Catalogue, name: str):
+    try:
+        return catalogue.get(name)
+    except KeyError as exc:
+        raise UsageError(exc.args[0]) from None
+
+
+def _print_cycle(out: dict, catalogue: Catalogue) -> None:
+    p = catalogue.get(out["product"])
+    x, y = out["placement"]["belt_xy_mm"]
+    print(
+        f"{p.name}: {p.description}\n"
+        f"  {p.width_mm:g} x {p.depth_mm:g} x {p.height_mm:g} mm (W x D x H), on the belt at "
+        f"({x:g}, {y:g}) mm, yaw {out['placement']['yaw_deg']:g} deg"
+    )
+    xyz, rpy = se3.xyz_rpy_deg_from_T(out["T_eth_object"])
+    print(f"  in the guidance camera: xyz {_fmt(xyz)} mm, rpy {_fmt(rpy)} deg")
+    corners = ", ".join(
+        f"{n} ({u:.0f}, {v:.0f})"
+        for n, (u, v) in zip(("TL", "TR", "BR", "BL"), out["corners_uv_px"], strict=True)
+    )
+    seen = "all in the image" if out["corners_in_image"] else "NOT all in the image"
+    print(f"  top-plate corners, px: {corners}: {seen}\n")
+    print(f"  {'target':<14}{'gripper xyz mm':<28}{'rpy (Rz, Ry, Rx) deg':<26}joints deg")
+    for t in out["targets"]:
+        joints = _fmt(t["joints_deg"], 1) if t["reachable"] else f"out of reach: {t['reason']}"
+        print(f"  {t['name']:<14}{_fmt(t['xyz_mm']):<28}{_fmt(t['rpy_deg']):<26}{joints}")
+
+
+def _fmt(values, decimals: int = 1) -> str:
+    return "(" + ", ".join(f"{v:.{decimals}f}" for v in values) + ")"
+
+
+# -- entry point ------------------------------------------------------------------------
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="mixline", description=__doc__.split("\n\n")[0])
+    parser.add_argument(
+        "--cell", type=Path, default=CONFIG_DIR / "cell.yaml", help="cell config (YAML)"
+    )
+    parser.add_argument(
+        "--products",
+        type=Path,
+        default=CONFIG_DIR / "products.yaml",
+        help="product catalogue (YAML)",
+    )
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    cycle = sub.add_parser("cycle", help="one cell cycle: a unit on the belt -> gripper targets")
+    cycle.add_argument(
+        "--product", default="compact-700", help="product type (default: the paper's unit)"
+    )
+    cycle.add_argument("--x-mm", type=float, default=0.0, help="top-plate centre along the belt")
+    cycle.add_argument("--y-mm", type=float, default=0.0, help="top-plate centre across the belt")
+    cycle.add_argument("--yaw-deg", type=float, default=0.0, help="unit's x axis from the belt's")
+    cycle.add_argument("--json", action="store_true", help="print JSON instead of a table")
+
+    robot = sub.add_parser("robot", help="robot kinematics").add_subparsers(
+        dest="robot_command", required=True, metavar="COMMAND"
+    )
+    fk = robot.add_parser("fk", help="joints -> flange pose")
+    fk.add_argument("--joints-deg", required=True, metavar="Q1,...,Q6")
+    ik = robot.add_parser("ik", help="flange pose -> joints")
+    ik.add_argument(
+        "--pose-json",
+        required=True,
+        metavar="FILE",
+        help='{"T_base_robot": 4x4} or {"xyz_mm", "rpy_deg"} (mm, deg); - reads stdin',
+    )
+    ik.add_argument(
+        "--seed-deg", metavar="Q1,...,Q6", help="pick the solution nearest these joints"
+    )
+
+    ident = sub.add_parser("identify", help="light-screen width, height -> product type")
+    ident.add_argument("--light-screen", required=True, metavar="W,H", help="measured size, mm")
+
+    targets = sub.add_parser(
+        "targets", help="product pose in the guidance camera -> gripper targets"
+    )
+    targets.add_argument("--product", required=True)
+    targets.add_argument(
+        "--object-pose-json",
+        required=True,
+        metavar="FILE",
+        help='{"T_eth_object": 4x4} in mm; - reads stdin',
+    )
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        cell = Cell.load(args.cell)
+        if args.command == "robot":
+            handler = cmd_robot_fk if args.robot_command == "fk" else cmd_robot_ik
+            out = handler(args, cell)
+        else:
+            catalogue = load_catalogue(args.products)
+            handler = {"cycle": cmd_cycle, "identify": cmd_identify, "targets": cmd_targets}[
+                args.command
+            ]
+            out = handler(args, cell, catalogue)
+            if args.command == "cycle" and not args.json:
+                _print_cycle(out, catalogue)
+                return 0
+    except (ConfigError, UsageError, ValueError) as exc:
+        print(f"mixline: error: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    print(_dumps(out))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

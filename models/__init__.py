@@ -1,0 +1,1 @@
+"""The corner network (paper section 3.2) and its variants."""

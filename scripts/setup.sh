@@ -1,0 +1,56 @@
+#!/usr/bin/env bash
+# Set up mixline on a fresh machine: OSMesa, a virtual environment, torch (CPU),
+# the package with all its extras, and the PyOpenGL that pyrender needs headless.
+# Idempotent: a second run returns at once unless pyproject.toml or this script changed.
+#
+#   scripts/setup.sh            # venv in .venv
+#   MIXLINE_VENV=/path scripts/setup.sh
+set -euo pipefail
+cd "$(dirname "$0")/.."
+
+VENV=${MIXLINE_VENV:-.venv}
+PYTHON=${PYTHON:-python3}
+TORCH_VERSION=2.13.0      # a local CPU wheel on our machines; the package accepts any torch 2.x
+PYOPENGL_VERSION=3.1.10   # pyrender pins 3.1.0, whose OSMesa binding fails
+
+stamp="$VENV/.mixline-setup"
+want=$(cat pyproject.toml "$0" | sha256sum | cut -d' ' -f1)
+if [ -f "$stamp" ] && [ "$(cat "$stamp")" = "$want" ]; then
+    exit 0
+fi
+
+say() { printf '[setup] %s\n' "$*" >&2; }
+
+# 1. OSMesa, for rendering without a screen.
+if ! ldconfig -p | grep -q 'libOSMesa\.so'; then
+    say "installing Debian's libosmesa6"
+    sudo_cmd=""
+    if [ "$(id -u)" -ne 0 ]; then
+        command -v sudo >/dev/null || { say "libosmesa6 is missing and this user cannot install it (no root, no sudo)"; exit 1; }
+        sudo_cmd="sudo"
+    fi
+    $sudo_cmd apt-get update -qq
+    DEBIAN_FRONTEND=noninteractive $sudo_cmd apt-get install -y -qq libosmesa6 >/dev/null
+fi
+
+# 2. The virtual environment.
+if [ ! -x "$VENV/bin/python" ]; then
+    say "creating the virtual environment $VENV"
+    "$PYTHON" -m venv "$VENV"
+fi
+pip() { "$VENV/bin/python" -m pip --disable-pip-version-check -q "$@"; }
+
+# 3. torch first, pinned here: an unpinned torch would pull a CUDA build of several GB.
+say "installing torch==$TORCH_VERSION (CPU)"
+pip install "torch==$TORCH_VERSION"
+
+# 4. The package and all its extras (editable, so that configs/ is found beside it).
+say "installing mixline with its extras"
+pip install -e ".[ml,render,dev]"
+
+# 5. PyOpenGL after pyrender, which pins an older one.
+say "installing PyOpenGL==$PYOPENGL_VERSION over pyrender's pin"
+pip install "PyOpenGL==$PYOPENGL_VERSION"
+
+echo "$want" > "$stamp"
+say "done: $VENV"

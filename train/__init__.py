@@ -1,0 +1,1 @@
+"""Training of the corner network on synthetic and real images."""
