@@ -10,9 +10,9 @@ cameras:
   # (1300 x 1100 mm, below) must fit in the image at that distance: the short side
   # needs a half-angle of atan(550 / 938) = 30.4 deg, i.e. f <= 4.28 mm / 2 / tan(30.4 deg)
   # = 3.64 mm on this 5.70 x 4.28 mm sensor. A 3.5 mm C-mount lens for 1/2.5" sensors
-  # (the widest common focal length that still resolves 5 MP) gives 30.4 -> 31.5 deg and
+  # (a common 5 MP machine-vision focal length) gives 31.4 deg (39.2 deg along the belt) and
   # 0.70 mm/px on the paper's 530 mm unit. Such a lens shows clear barrel distortion:
-  # the k1, k2 below are typical of one, re-measured by `mixline calib intrinsics`.
+  # the k1, k2 below are typical of one, to be replaced by the calibrated values.
   guidance:
     model: The Imaging Source DMK 33GP031, monochrome, 2592 x 1944, 2.2 um pixels, GigE
     lens: 3.5 mm f/2.4 C-mount, 1/2.5" (fx = 3.5 mm / 2.2 um = 1591 px)

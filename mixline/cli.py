@@ -18,14 +18,14 @@ import json
 import re
 import sys
 from pathlib import Path
-from typing import Any
+from typing import Any, NoReturn
 
 import numpy as np
 
 from mixline import se3
 from mixline.cell import Cell, T_belt_object_on_belt, TargetSolution, product_targets
 from mixline.config import CONFIG_DIR, Catalogue, load_catalogue
-from mixline.identify import identify
+from mixline.identify import check_distinguishable, identify
 from mixline.yamlio import ConfigError
 
 EXIT_BAD_INPUT = 2
@@ -60,6 +60,8 @@ def _read_json(path: str, what: str) -> Any:
         return json.loads(text)
     except json.JSONDecodeError as exc:
         raise UsageError(f"{what}: {path} is not JSON ({exc.msg} at line {exc.lineno})") from None
+    except RecursionError:
+        raise UsageError(f"{what}: {path} is nested too deeply to be a pose") from None
 
 
 def _pose_from_json(data: Any, key: str, what: str) -> np.ndarray:
@@ -221,8 +223,15 @@ def _fmt(values, decimals: int = 1) -> str:
 # -- entry point ------------------------------------------------------------------------
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse with its usage errors on one line, like every other error here."""
+
+    def error(self, message: str) -> NoReturn:
+        self.exit(EXIT_BAD_INPUT, f"mixline: error: {message} (see: {self.prog} --help)\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="mixline", description=__doc__.split("\n\n")[0])
+    parser = _Parser(prog="mixline", description=__doc__.split("\n\n")[0])
     parser.add_argument(
         "--cell", type=Path, default=CONFIG_DIR / "cell.yaml", help="cell config (YAML)"
     )
@@ -238,9 +247,9 @@ def build_parser() -> argparse.ArgumentParser:
     cycle.add_argument(
         "--product", default="compact-700", help="product type (default: the paper's unit)"
     )
-    cycle.add_argument("--x-mm", type=float, default=0.0, help="top-plate centre along the belt")
-    cycle.add_argument("--y-mm", type=float, default=0.0, help="top-plate centre across the belt")
-    cycle.add_argument("--yaw-deg", type=float, default=0.0, help="unit's x axis from the belt's")
+    cycle.add_argument("--x-mm", type=_finite, default=0.0, help="top-plate centre along the belt")
+    cycle.add_argument("--y-mm", type=_finite, default=0.0, help="top-plate centre across the belt")
+    cycle.add_argument("--yaw-deg", type=_finite, default=0.0, help="unit's x axis from the belt's")
     cycle.add_argument("--json", action="store_true", help="print JSON instead of a table")
 
     robot = sub.add_parser("robot", help="robot kinematics").add_subparsers(
@@ -275,8 +284,36 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _finite(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not np.isfinite(value):
+        raise argparse.ArgumentTypeError(f"must be finite, got {text!r}")
+    return value
+
+
+#: Options whose value is a comma list that may start with a minus sign, which argparse
+#: would otherwise take for an option ("--joints-deg -10,0,0,0,60,0").
+_LIST_OPTIONS = ("--joints-deg", "--seed-deg", "--light-screen")
+
+
+def _join_list_values(argv: list[str]) -> list[str]:
+    out: list[str] = []
+    it = iter(argv)
+    for arg in it:
+        if arg in _LIST_OPTIONS:
+            value = next(it, None)
+            out.append(arg if value is None else f"{arg}={value}")
+        else:
+            out.append(arg)
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    argv = sys.argv[1:] if argv is None else argv
+    args = build_parser().parse_args(_join_list_values(argv))
     try:
         cell = Cell.load(args.cell)
         if args.command == "robot":
@@ -284,6 +321,10 @@ def main(argv: list[str] | None = None) -> int:
             out = handler(args, cell)
         else:
             catalogue = load_catalogue(args.products)
+            try:
+                check_distinguishable(catalogue, cell.light_screen_tolerance_mm)
+            except ValueError as exc:
+                raise ConfigError(args.products, "products", str(exc)) from None
             handler = {"cycle": cmd_cycle, "identify": cmd_identify, "targets": cmd_targets}[
                 args.command
             ]

@@ -44,7 +44,7 @@ Positive = Annotated[float, Field(gt=0)]
 class Strict(BaseModel):
     """Base of every config model: no unknown keys, no type coercion, immutable."""
 
-    model_config = ConfigDict(extra="forbid", strict=True, frozen=True)
+    model_config = ConfigDict(extra="forbid", strict=True, frozen=True, allow_inf_nan=False)
 
 
 def _interval(name: str, lo_hi: list[float]) -> None:
@@ -144,6 +144,7 @@ class RobotConfig(Strict):
                 raise ValueError(f"joint_limits_deg: joint {i + 1} needs min < max, got {lim}")
             if not lim[0] <= self.home_deg[i] <= lim[1]:
                 raise ValueError(f"home_deg: joint {i + 1} = {self.home_deg[i]} is outside {lim}")
+        self.robot()  # UnsupportedArmError for a D-H table the IK cannot solve
         return self
 
     def robot(self) -> Robot:
@@ -430,7 +431,14 @@ def _key_path(loc: tuple, data: object) -> str:
     out = ""
     node = data
     for part in loc:
-        if isinstance(part, int):
+        if isinstance(part, int) and isinstance(node, dict):  # a non-string key
+            key = next((k for k in node if k == part), part)
+            if isinstance(key, bool):  # YAML 1.1 reads a bare on/off/yes/no key so
+                out += f".{str(key).lower()} (a YAML boolean: quote the key)"
+            else:
+                out += f".{key}"
+            node = node.get(key)
+        elif isinstance(part, int):
             out += f"[{part}]"
             node = node[part] if isinstance(node, list) and part < len(node) else None
             if isinstance(node, dict) and isinstance(node.get("name"), str):

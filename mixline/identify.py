@@ -67,3 +67,21 @@ def identify(catalogue: Catalogue, width_mm: float, height_mm: float, tolerance_
         "the catalogue or the tolerance must tell them apart",
         nearest,
     )
+
+
+def check_distinguishable(catalogue: Catalogue, tolerance_mm: float) -> None:
+    """ValueError naming the first two types one light-screen reading could match both of.
+
+    A reading matches a type within tolerance_mm in width and in height, so two types are
+    told apart only when their widths or their heights differ by more than twice that.
+    """
+    products = catalogue.products
+    for i, a in enumerate(products):
+        for b in products[i + 1 :]:
+            dw, dh = abs(a.width_mm - b.width_mm), abs(a.height_mm - b.height_mm)
+            if dw <= 2 * tolerance_mm and dh <= 2 * tolerance_mm:
+                raise ValueError(
+                    f"{a.name} and {b.name} differ by only {dw:g} mm in width and {dh:g} mm in "
+                    f"height: a light-screen reading within {tolerance_mm:g} mm of both would "
+                    "match both (types must differ by more than twice the tolerance)"
+                )

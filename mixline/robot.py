@@ -24,7 +24,7 @@ _ANGLE_ATOL = 1e-9
 
 
 class UnsupportedArmError(ValueError):
-    """The D-H table is not of the shape the closed-form IK solves."""
+    """The D-H table is not of the shape the closed-form IK solves (checked on construction)."""
 
 
 @dataclass(frozen=True)
@@ -68,6 +68,7 @@ class Robot:
         if bad:
             raise ValueError(f"joint limits must have min < max; not so for joint(s) {bad}")
         object.__setattr__(self, "joint_limits_rad", limits)
+        self._check_shape()
 
     # -- forward kinematics -------------------------------------------------------------
 
@@ -110,14 +111,22 @@ class Robot:
         Returns the solution within the joint limits closest to ``seed_rad`` (6,)
         (default: the home posture), or an unreachable result whose reason says
         whether the pose is beyond the arm's reach or only beyond its joint limits.
+        ValueError when ``T_base_robot`` is not a rigid transform (to 1e-6).
         """
         T = se3.as_array("T_base_robot", T_base_robot, (4, 4))
+        if se3.rotation_error(T[:3, :3]) > 1e-6 or np.linalg.det(T[:3, :3]) < 0:
+            raise ValueError("T_base_robot: its rotation is not orthonormal (to 1e-6)")
+        if np.max(np.abs(T[3] - [0.0, 0.0, 0.0, 1.0])) > 1e-9:
+            raise ValueError(f"T_base_robot: last row must be [0, 0, 0, 1], got {T[3].tolist()}")
         seed = self.home_rad if seed_rad is None else se3.as_array("seed_rad", seed_rad, (6,))
         candidates, geometric_reason = self._closed_form(T, seed)
         if not candidates:
             return IKResult(None, False, geometric_reason)
 
         polished = [self._polish(T, q) for q in candidates]
+        polished = [q for q in polished if max(se3.pose_difference(self.fk(q), T)) < 1e-7]
+        if not polished:  # cannot happen for a rigid T; guards the closed form itself
+            return IKResult(None, False, "no joint solution reproduces the pose to 1e-7")
         within = [
             q for q in (self._nearest_within_limits(q, seed) for q in polished) if q is not None
         ]
@@ -149,7 +158,6 @@ class Robot:
 
     def _closed_form(self, T: np.ndarray, seed: np.ndarray) -> tuple[list[np.ndarray], str]:
         """All geometric solutions (joint limits ignored) and, if none, the reason."""
-        self._check_shape()
         d1, d4, d6 = self.d_mm[0], self.d_mm[3], self.d_mm[5]
         a1, a2, a3 = self.a_mm[0], self.a_mm[1], self.a_mm[2]
         off = self.theta_offset_rad
@@ -157,8 +165,11 @@ class Robot:
         beta = float(np.arctan2(d4, a3))
 
         w = T[:3, 3] - d6 * T[:3, 2]  # wrist centre in base
-        if np.hypot(w[0], w[1]) < 1e-9:  # on the base axis: any theta1 works, keep the seed's
-            theta1_options = [seed[0] + off[0]]
+        if np.hypot(w[0], w[1]) < 1e-9:
+            # On the base axis any theta1 places the wrist: take the seed's, within J1's range.
+            lo, hi = self.joint_limits_rad[0]
+            theta1 = float(np.clip(seed[0], lo, hi)) + off[0]
+            theta1_options = [theta1, theta1 + np.pi]
         else:
             phi = float(np.arctan2(w[1], w[0]))
             theta1_options = [phi, phi + np.pi]
@@ -180,8 +191,8 @@ class Robot:
                 q123 = np.array([theta1, theta2, theta3]) - off[:3]
                 A = self.link_transforms(np.r_[q123, 0.0, 0.0, 0.0])
                 R03 = (A[0] @ A[1] @ A[2])[:3, :3]
-                for q456 in _zyz_solutions(R03.T @ T[:3, :3], seed[3] + off[3]):
-                    solutions.append(np.r_[q123, np.asarray(q456) - off[3:]])
+                for q456 in self._wrist_solutions(R03.T @ T[:3, :3], seed):
+                    solutions.append(np.r_[q123, q456])
         reason = ""
         if not solutions:
             reason = (
@@ -191,15 +202,64 @@ class Robot:
             )
         return [_wrap_pi(q) for q in solutions], reason
 
+    def _wrist_solutions(self, R36: np.ndarray, seed: np.ndarray) -> list[np.ndarray]:
+        """(q4, q5, q6) rad for the wrist rotation R36 = R03^T R (3, 3).
+
+        The wrist of cell.md's arm, ``Rz(t4) Rx(-pi/2) Rz(t5) Rx(pi/2) Rz(t6)``, is
+        ``Rz(t4) Ry(t5) Rz(t6)`` (t = q + offset): two solutions in general. At the
+        singularity (t5 = 0 or pi) only t4 + t6 (or t4 - t6) is defined, a line of
+        solutions: each turn of it gives the point closest to the seed within the limits.
+        """
+        off = self.theta_offset_rad[3:]
+        s5 = float(np.hypot(R36[0, 2], R36[1, 2]))
+        if s5 > 1e-9:
+            t5 = float(np.arctan2(s5, R36[2, 2]))
+            t4 = float(np.arctan2(R36[1, 2], R36[0, 2]))
+            t6 = float(np.arctan2(R36[2, 1], -R36[2, 0]))
+            return [np.array([t4, t5, t6]) - off, np.array([t4 + np.pi, -t5, t6 + np.pi]) - off]
+        if R36[2, 2] > 0:  # t5 = 0: R36 = Rz(t4 + t6)
+            sign, t5, c = 1.0, 0.0, float(np.arctan2(R36[1, 0], R36[0, 0]))
+        else:  # t5 = pi: R36 = Rz(t4) diag(-1, 1, -1) Rz(t6), so t4 - t6 = atan2(-R10, -R00)
+            sign, t5, c = -1.0, np.pi, float(np.arctan2(-R36[1, 0], -R36[0, 0]))
+        # In joint space: q4 + u = c_q with u = sign * q6.
+        c_q = c - off[0] - sign * off[2]
+        (lo4, hi4), (lo6, hi6) = self.joint_limits_rad[3], self.joint_limits_rad[5]
+        u_lo, u_hi = (lo6, hi6) if sign > 0 else (-hi6, -lo6)
+        a4, a_u = seed[3], sign * seed[5]
+        out = []
+        for k in range(-3, 4):
+            c_k = c_q + 2 * np.pi * k
+            q4_lo, q4_hi = max(lo4, c_k - u_hi), min(hi4, c_k - u_lo)
+            if q4_lo > q4_hi:
+                continue
+            q4 = float(np.clip(a4 + (c_k - a4 - a_u) / 2, q4_lo, q4_hi))  # even split, clipped
+            out.append(np.array([q4, t5 - off[1], sign * (c_k - q4)]))
+        if not out:  # no turn fits the limits: the even split, for the reason to name
+            q4 = a4 + _wrap_pi(c_q - a4 - a_u) / 2
+            out.append(np.array([q4, t5 - off[1], sign * (c_q - q4)]))
+        return out
+
     def _polish(self, T: np.ndarray, q: np.ndarray, iterations: int = 3) -> np.ndarray:
-        """Newton steps on the pose error; removes the closed form's rounding."""
-        for _ in range(iterations):
-            T_q = self.fk(q)
-            dp = T[:3, 3] - T_q[:3, 3]
+        """Newton steps on the pose error; removes the closed form's rounding.
+
+        A step is kept only when it lowers the error: at a singularity the Jacobian's
+        near-null direction would otherwise turn rounding noise into a large motion.
+        """
+
+        def error(q_: np.ndarray) -> np.ndarray:
+            T_q = self.fk(q_)
             dw = T_q[:3, :3] @ se3.axis_angle_from_R(T_q[:3, :3].T @ T[:3, :3])
-            if np.linalg.norm(dp) < 1e-12 and np.linalg.norm(dw) < 1e-14:
+            return np.r_[T[:3, 3] - T_q[:3, 3], dw]
+
+        e = error(q)
+        for _ in range(iterations):
+            if np.linalg.norm(e[:3]) < 1e-12 and np.linalg.norm(e[3:]) < 1e-14:
                 break
-            q = q + np.linalg.lstsq(self.jacobian(q), np.r_[dp, dw], rcond=None)[0]
+            step = np.linalg.lstsq(self.jacobian(q), e, rcond=1e-10)[0]
+            e_new = error(q + step)
+            if np.linalg.norm(e_new) >= np.linalg.norm(e):
+                break
+            q, e = q + step, e_new
         return q
 
     def _nearest_within_limits(self, q: np.ndarray, seed: np.ndarray) -> np.ndarray | None:
@@ -251,24 +311,6 @@ def dh_link(theta_rad: float, d_mm: float, alpha_rad: float, a_mm: float) -> np.
             [0.0, 0.0, 0.0, 1.0],
         ]
     )
-
-
-def _zyz_solutions(R: np.ndarray, theta4_seed: float) -> list[tuple[float, float, float]]:
-    """(t4, t5, t6) with ``Rz(t4) Ry(t5) Rz(t6) = R`` (3, 3): the wrist of cell.md's arm.
-
-    ``Rz(t4) Rx(-pi/2) Rz(t5) Rx(pi/2) Rz(t6)`` is ``Rz(t4) Ry(t5) Rz(t6)``. At the wrist
-    singularity (t5 = 0 or pi) only t4 +/- t6 is defined; t4 then keeps the seed's value.
-    """
-    s5 = float(np.hypot(R[0, 2], R[1, 2]))
-    if s5 > 1e-9:
-        t5 = float(np.arctan2(s5, R[2, 2]))
-        t4 = float(np.arctan2(R[1, 2], R[0, 2]))
-        t6 = float(np.arctan2(R[2, 1], -R[2, 0]))
-        return [(t4, t5, t6), (t4 + np.pi, -t5, t6 + np.pi)]
-    if R[2, 2] > 0:  # t5 = 0: R = Rz(t4 + t6)
-        return [(theta4_seed, 0.0, float(np.arctan2(R[1, 0], R[0, 0])) - theta4_seed)]
-    # t5 = pi: R = Rz(t4) diag(-1, 1, -1) Rz(t6), so t4 - t6 = atan2(-R10, -R00)
-    return [(theta4_seed, np.pi, theta4_seed - float(np.arctan2(-R[1, 0], -R[0, 0])))]
 
 
 def _wrap_pi(q: np.ndarray) -> np.ndarray:

@@ -28,15 +28,28 @@ class NotARotationError(ValueError):
 
 def as_array(name: str, value: object, shape: tuple[int, ...]) -> np.ndarray:
     """``value`` as a float64 array of exactly ``shape``; a readable error otherwise."""
+    if _has_non_number(value):
+        raise ValueError(f"{name} must be numbers of shape {shape}, got {value!r}")
     try:
         arr = np.asarray(value, dtype=np.float64)
-    except (TypeError, ValueError) as exc:
+    except (TypeError, ValueError, OverflowError) as exc:
         raise ValueError(f"{name} must be numbers of shape {shape}, got {value!r}") from exc
     if arr.shape != shape:
         raise ValueError(f"{name} must have shape {shape}, got {arr.shape}")
     if not np.all(np.isfinite(arr)):
         raise ValueError(f"{name} must be finite, got {arr.tolist()}")
     return arr
+
+
+def _has_non_number(value: object) -> bool:
+    """True for nested lists holding a bool or a string, which numpy would convert."""
+    if isinstance(value, (bool, str, bytes, np.bool_)):
+        return True
+    if isinstance(value, np.ndarray):
+        return value.dtype.kind not in "iuf"
+    if isinstance(value, (list, tuple)):
+        return any(_has_non_number(v) for v in value)
+    return False
 
 
 def make_T(R: np.ndarray, t_mm: Sequence[float] | np.ndarray) -> np.ndarray:
@@ -144,8 +157,9 @@ def rpy_from_R(R: np.ndarray) -> np.ndarray:
     At gimbal lock (ry = +/-pi/2) only rz -/+ rx is defined; rx is then set to 0.
     """
     R = as_array("R", R, (3, 3))
-    ry = np.arcsin(np.clip(-R[2, 0], -1.0, 1.0))
-    if np.hypot(R[0, 0], R[1, 0]) > 1e-9:
+    cos_ry = np.hypot(R[0, 0], R[1, 0])
+    ry = np.arctan2(-R[2, 0], cos_ry)  # not arcsin: keeps its precision near +/-pi/2
+    if cos_ry > 1e-9:
         rz = np.arctan2(R[1, 0], R[0, 0])
         rx = np.arctan2(R[2, 1], R[2, 2])
     else:  # gimbal lock: R = Rz(rz -/+ rx) @ Ry(+/-pi/2)

@@ -38,7 +38,15 @@ if [ ! -x "$VENV/bin/python" ]; then
     say "creating the virtual environment $VENV"
     "$PYTHON" -m venv "$VENV"
 fi
-pip() { "$VENV/bin/python" -m pip --disable-pip-version-check -q "$@"; }
+# pip, without the lines that say nothing to act on: this machine's extra local indexes
+# that lack a package, and the resolver's note that pyrender pins another PyOpenGL
+# (replacing it is the point of step 5).
+pip() {
+    "$VENV/bin/python" -m pip --disable-pip-version-check -q "$@" 2>&1 | {
+        grep -v -e "^WARNING: Location 'file:" -e "pyrender .* requires PyOpenGL==" \
+            -e "dependency resolver does not currently take into account" || true
+    }
+}
 
 # 3. torch first, pinned here: an unpinned torch would pull a CUDA build of several GB.
 say "installing torch==$TORCH_VERSION (CPU)"

@@ -120,3 +120,50 @@ def test_bad_pose_files(capsys, tmp_path):
     f.write_text(json.dumps({"pose": 1}))
     code, _, err = run(capsys, "robot", "ik", "--pose-json", str(f))
     assert code == 2 and 'expected {"T_base_robot": 4x4}' in err
+
+
+def test_negative_first_joint_is_a_value_not_an_option(capsys):
+    out = run_json(capsys, "robot", "fk", "--joints-deg", "-10,0,0,0,60,0")
+    assert out["within_limits"] is True
+    np.testing.assert_allclose(
+        np.hypot(*out["xyz_mm"][:2]),
+        np.hypot(*run_json(capsys, "robot", "fk", "--joints-deg", "10,0,0,0,60,0")["xyz_mm"][:2]),
+        atol=1e-9,
+    )
+
+
+def test_usage_errors_are_one_line_and_exit_2(capsys):
+    with pytest.raises(SystemExit) as exit_:
+        main(["cycle", "--yaw-deg", "inf"])
+    err = capsys.readouterr().err
+    assert exit_.value.code == 2 and err.count("\n") == 1 and "must be finite" in err
+
+
+def test_pose_files_that_are_not_poses(capsys, tmp_path):
+    f = tmp_path / "p.json"
+    cases = {
+        "[" * 100000 + "]" * 100000: "nested too deeply",
+        '{"xyz_mm": [1' + "0" * 400 + ', 0, 1000], "rpy_deg": [0, 180, 0]}': "must be numbers",
+        '{"xyz_mm": [true, "2", 1000], "rpy_deg": [0, 180, 0]}': "must be numbers",
+        '{"T_base_robot": [[1, 0, 0], [0, 1, 0]]}': "shape (4, 4)",
+    }
+    for text, words in cases.items():
+        f.write_text(text)
+        code, out, err = run(capsys, "robot", "ik", "--pose-json", str(f))
+        assert code == 2 and out == "" and err.count("\n") == 1, text[:40]
+        assert words in err, err
+
+
+def test_look_alike_product_types_are_refused(capsys, tmp_path):
+    import yaml
+
+    from mixline.config import CONFIG_DIR
+
+    data = yaml.safe_load((CONFIG_DIR / "products.yaml").read_text())
+    twin = dict(data["products"][0], name="compact-700b", width_mm=720, depth_mm=300)
+    data["products"].append(twin)
+    path = tmp_path / "products.yaml"
+    path.write_text(yaml.safe_dump(data))
+    code, out, err = run(capsys, "--products", str(path), "identify", "--light-screen", "700,530")
+    assert code == 2 and out == ""
+    assert f"{path}: products: compact-700 and compact-700b differ by only 20 mm in width" in err

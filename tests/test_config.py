@@ -79,6 +79,11 @@ CELL_CASES = {
         "robot.dh[2].a_mm",
         "valid number",
     ),
+    "infinite number": (
+        _set(["light_screen", "tolerance_mm"], float("inf")),
+        "light_screen.tolerance_mm",
+        "finite number",
+    ),
     "negative tolerance": (
         _set(["light_screen", "tolerance_mm"], -1),
         "light_screen.tolerance_mm",
@@ -113,6 +118,11 @@ CELL_CASES = {
         _set(["robot", "joint_limits_deg", 4], [125, -125]),
         "robot",
         "joint 5 needs min < max",
+    ),
+    "D-H table the IK cannot solve": (
+        _set(["robot", "dh", 3, "alpha_deg"], 90),
+        "robot",
+        "closed-form IK needs",
     ),
     "belt upside down": (
         _set(["conveyor", "T_base_belt", "rpy_deg"], [0, 0, 180]),
@@ -233,3 +243,22 @@ def test_missing_file_and_bad_yaml(tmp_path):
     listy.write_text("- 1\n- 2\n")
     with pytest.raises(ConfigError, match="must be a mapping"):
         load_catalogue(listy)
+
+
+def test_yaml_merge_keys_may_be_overridden_but_written_keys_not_repeated(tmp_path):
+    from mixline.yamlio import read_yaml
+
+    path = tmp_path / "a.yaml"
+    path.write_text("base: &b {x: 1, y: 2}\nother: {<<: *b, y: 3}\n")
+    assert read_yaml(path) == {"base": {"x": 1, "y": 2}, "other": {"x": 1, "y": 3}}
+    path.write_text("other: {x: 1, y: 2, x: 3}\n")
+    with pytest.raises(ConfigError, match="line 1: duplicate key 'x'"):
+        read_yaml(path)
+
+
+def test_boolean_key_is_explained(tmp_path):
+    data = copy.deepcopy(CELL)
+    data["light_screen"][True] = 1  # what an unquoted `on: 1` becomes in YAML 1.1
+    path = write(tmp_path, data, "cell.yaml")
+    with pytest.raises(ConfigError, match=r"light_screen\.true \(a YAML boolean: quote the key\)"):
+        load_cell(path)

@@ -53,3 +53,14 @@ def test_nonsense_measurements_are_refused(catalogue):
         identify(catalogue, -1.0, 530.0, tolerance_mm=15.0)
     with pytest.raises(ValueError, match="tolerance"):
         identify(catalogue, 700.0, 530.0, tolerance_mm=0.0)
+
+
+def test_check_distinguishable_needs_twice_the_tolerance(catalogue):
+    from mixline.identify import check_distinguishable
+
+    check_distinguishable(catalogue, 15.0)  # the bundled line: fine
+    # compact-700 and standard-780 differ by 80 mm in width and 40 mm in height: two
+    # readings 40 mm apart can then match both when the tolerance is 40 mm.
+    check_distinguishable(catalogue, 39.9)
+    with pytest.raises(ValueError, match="compact-700 and standard-780 differ by only 80 mm"):
+        check_distinguishable(catalogue, 40.0)

@@ -116,6 +116,57 @@ def test_jacobian_matches_finite_differences(cell):
 
 def test_unsupported_arm_shape_is_refused(cell):
     r = cell.robot
-    other = Robot(r.theta_offset_rad, r.d_mm, np.zeros(6), r.a_mm, r.joint_limits_rad)
     with pytest.raises(UnsupportedArmError, match="spherical wrist"):
-        other.ik(np.eye(4))
+        Robot(r.theta_offset_rad, r.d_mm, np.zeros(6), r.a_mm, r.joint_limits_rad)
+
+
+def test_ik_refuses_a_matrix_that_is_not_a_pose(cell):
+    T = cell.robot.fk(np.radians([10, -20, 30, 40, 50, 60]))
+    scaled = T.copy()
+    scaled[:3, :3] *= 1.5
+    with pytest.raises(ValueError, match="not orthonormal"):
+        cell.robot.ik(scaled)
+    bad_row = T.copy()
+    bad_row[3] = [1, 2, 3, 4]
+    with pytest.raises(ValueError, match="last row"):
+        cell.robot.ik(bad_row)
+
+
+def test_wrist_centre_on_the_base_axis_takes_a_joint_1_within_limits(cell):
+    # Wrist centre straight above the base: any J1 places it; a seed outside J1's range
+    # must not make the pose look unreachable.
+    robot = cell.robot
+    q = np.radians([100, 60.98, -30.23, 144.87, 121.15, 81.51])
+    T = robot.fk(q)
+    w = T[:3, 3] - robot.d_mm[5] * T[:3, 2]
+    assert np.hypot(w[0], w[1]) < 1.0  # (the posture was chosen so)
+    T[:3, 3] -= [w[0], w[1], 0.0]  # exactly on the axis
+    for seed_q1 in (175.0, 150.0, 100.0, -30.0):
+        result = robot.ik(T, seed_rad=np.radians([seed_q1, 60, -30, 145, 121, 81]))
+        assert result.reachable, (seed_q1, result.reason)
+        assert max(se3.pose_difference(robot.fk(result.joints_rad), T)) < 1e-6
+
+
+def test_wrist_singularity_splits_the_turn_closest_to_the_seed(cell):
+    # q5 = 0: only q4 + q6 matters. Seeded at q4 = q6 = 40 deg for a pose with
+    # q4 + q6 = 0, the closest split is q4 = q6 = 0 (56.6 deg away), not (40, -40) (80).
+    q = np.radians([10, -20, 30, 0, 0, 0])
+    result = cell.robot.ik(cell.robot.fk(q), seed_rad=np.radians([10, -20, 30, 40, 0, 40]))
+    np.testing.assert_allclose(np.degrees(result.joints_rad), [10, -20, 30, 0, 0, 0], atol=1e-6)
+
+
+def test_at_the_wrist_singularity_no_solution_is_further_from_the_seed_than_the_posture(cell):
+    # q5 at (or 1e-10 from) 0 with random seeds: the posture itself is one valid answer,
+    # so the answer returned is at most as far from the seed.
+    robot = cell.robot
+    lo, hi = robot.joint_limits_rad.T
+    rng = np.random.default_rng(12)
+    for i in range(200):
+        q = rng.uniform(lo, hi)
+        q[4] = (0.0, 1e-10)[i % 2]
+        seed = rng.uniform(lo, hi)
+        result = robot.ik(robot.fk(q), seed_rad=seed)
+        assert result.reachable
+        assert max(se3.pose_difference(robot.fk(result.joints_rad), robot.fk(q))) < 1e-6
+        own = robot._nearest_within_limits(q, seed)
+        assert np.linalg.norm(result.joints_rad - seed) <= np.linalg.norm(own - seed) + 1e-6

@@ -117,3 +117,15 @@ def test_pose_difference():
     T_b = se3.make_T(se3.Rx(0.25), [3, 4, 0])
     d, a = se3.pose_difference(T_a, T_b)
     assert d == pytest.approx(5.0) and a == pytest.approx(0.25)
+
+
+def test_rpy_keeps_precision_next_to_gimbal_lock():
+    rpy = [0.3, np.pi / 2 - 1e-8, -0.2]
+    assert se3.rpy_from_R(se3.R_from_rpy(rpy))[1] == pytest.approx(rpy[1], abs=1e-13)
+
+
+def test_as_array_refuses_what_numpy_would_quietly_convert():
+    for bad in ([True, 2.0, 3.0], ["1", 2.0, 3.0], [10**400, 0, 0]):
+        with pytest.raises(ValueError, match="must be numbers"):
+            se3.as_array("v", bad, (3,))
+    np.testing.assert_array_equal(se3.as_array("v", [1, 2, 3.5], (3,)), [1.0, 2.0, 3.5])
