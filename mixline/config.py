@@ -306,7 +306,7 @@ class Product(Strict):
         top = self.top_plate_corners_mm
         return np.vstack([top, top - [0.0, 0.0, self.height_mm]])
 
-    def face_extent(self, face: Face) -> tuple[Vec2, Vec2]:
+    def face_extent(self, face: Face) -> tuple[list[float], list[float]]:
         """((u_min, u_max), (v_min, v_max)) of a face in its (u, v) coordinates, mm."""
         u_len = self.width_mm if FACE_AXES[face][0] == 0 else self.depth_mm
         return [0.0, u_len], [-self.height_mm, 0.0]
