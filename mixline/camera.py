@@ -91,3 +91,27 @@ def undistort_pixels(uv_px: np.ndarray, K: np.ndarray, dist: np.ndarray) -> np.n
         criteria=criteria,
     )
     return out.reshape(-1, 2)
+
+
+def scaled_camera(camera: Camera, scale: float) -> Camera:
+    """The same camera with its image resampled by ``scale`` (0.25: a quarter of each side).
+
+    Pixel centres keep OpenCV's convention (the centre of the top-left pixel is (0, 0)):
+    u' = (u + 0.5) * scale - 0.5, so cx' = (cx + 0.5) * scale - 0.5 and fx' = fx * scale.
+    Distortion acts on normalised coordinates and is unchanged. The scaled size must be
+    whole pixels.
+    """
+    if not 0 < scale <= 1:
+        raise ValueError(f"scale must be in (0, 1], got {scale}")
+    size = np.array([camera.width_px, camera.height_px], float) * scale
+    if not np.allclose(size, np.round(size), atol=1e-9):
+        raise ValueError(
+            f"scale {scale} turns {camera.width_px}x{camera.height_px} px into "
+            f"{size[0]:g}x{size[1]:g}: not whole pixels"
+        )
+    K = camera.K.copy()
+    K[0, 0] *= scale
+    K[1, 1] *= scale
+    K[0, 1] *= scale
+    K[:2, 2] = (K[:2, 2] + 0.5) * scale - 0.5
+    return Camera(round(size[0]), round(size[1]), K, camera.dist.copy())

@@ -5,6 +5,7 @@
     mixline robot ik --pose-json FILE [--seed-deg q1,...,q6]
     mixline identify --light-screen W,H
     mixline targets --product NAME --object-pose-json FILE
+    mixline synth --out DIR --n N --seed S [--config FILE] [--workers K] [--preview]
 
 Results go to stdout as JSON (``cycle`` prints a table unless ``--json``). Bad input
 gives one line on stderr and exit code 2. Lengths in mm, angles in degrees; RPY is the
@@ -281,7 +282,36 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="FILE",
         help='{"T_eth_object": 4x4} in mm; - reads stdin',
     )
+    synth = sub.add_parser(
+        "synth", help="render a labelled synthetic dataset of guidance-camera images"
+    )
+    synth.add_argument(
+        "--config", type=Path, default=CONFIG_DIR / "synth.yaml", help="synth config (YAML)"
+    )
+    synth.add_argument("--out", type=Path, required=True, metavar="DIR", help="output folder")
+    synth.add_argument("--n", type=int, required=True, help="number of images")
+    synth.add_argument("--seed", type=int, required=True, help="same seed, same images")
+    synth.add_argument("--workers", type=int, default=1, help="rendering processes")
+    synth.add_argument(
+        "--preview", action="store_true", help="also write DIR/preview.png, labels drawn"
+    )
     return parser
+
+
+def cmd_synth(args: argparse.Namespace) -> dict:
+    from data_synth.dataset import generate  # rendering needs the [render] extra
+
+    summary = generate(
+        args.config, args.out, args.n, args.seed, workers=args.workers, preview=args.preview
+    )
+    rate = summary["images_per_s"]
+    print(
+        f"synth: {summary['n']} images in {args.out} ({summary['rendered']} rendered now"
+        + (f", {rate:.2f} images/s" if rate else "")
+        + f"; {summary['empty']} without a unit)",
+        file=sys.stderr,
+    )
+    return summary
 
 
 def _finite(text: str) -> float:
@@ -315,6 +345,15 @@ def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     args = build_parser().parse_args(_join_list_values(argv))
     try:
+        if args.command == "synth":
+            from data_synth.dataset import SynthError
+
+            try:
+                out = cmd_synth(args)
+            except SynthError as exc:
+                raise UsageError(str(exc)) from None
+            print(_dumps(out))
+            return 0
         cell = Cell.load(args.cell)
         if args.command == "robot":
             handler = cmd_robot_fk if args.robot_command == "fk" else cmd_robot_ik

@@ -47,7 +47,7 @@ class Strict(BaseModel):
     model_config = ConfigDict(extra="forbid", strict=True, frozen=True, allow_inf_nan=False)
 
 
-def _interval(name: str, lo_hi: list[float]) -> None:
+def check_interval(name: str, lo_hi: list[float]) -> None:
     if not lo_hi[0] <= lo_hi[1]:
         raise ValueError(f"{name} must be [min, max] with min <= max, got {lo_hi}")
 
@@ -168,8 +168,8 @@ class Area(Strict):
 
     @model_validator(mode="after")
     def _check(self) -> Area:
-        _interval("x_mm", self.x_mm)
-        _interval("y_mm", self.y_mm)
+        check_interval("x_mm", self.x_mm)
+        check_interval("y_mm", self.y_mm)
         return self
 
 
@@ -225,9 +225,9 @@ class Material(Strict):
     @model_validator(mode="after")
     def _check(self) -> Material:
         for i in range(3):
-            _interval(f"rgb channel {i}", [self.rgb_min[i], self.rgb_max[i]])
-        _interval("roughness", self.roughness)
-        _interval("metallic", self.metallic)
+            check_interval(f"rgb channel {i}", [self.rgb_min[i], self.rgb_max[i]])
+        check_interval("roughness", self.roughness)
+        check_interval("metallic", self.metallic)
         values = [*self.rgb_min, *self.rgb_max, *self.roughness, *self.metallic]
         if not all(0.0 <= v <= 1.0 for v in values):
             raise ValueError("colours, roughness and metallic must lie in [0, 1]")
@@ -407,15 +407,16 @@ class Catalogue(Strict):
 
 def load_cell(path: Path | str = CONFIG_DIR / "cell.yaml") -> CellConfig:
     """Read and validate a cell config; ConfigError naming file and key on any fault."""
-    return _load(CellConfig, path)
+    return load_model(CellConfig, path)
 
 
 def load_catalogue(path: Path | str = CONFIG_DIR / "products.yaml") -> Catalogue:
     """Read and validate a product catalogue; ConfigError naming file and key on any fault."""
-    return _load(Catalogue, path)
+    return load_model(Catalogue, path)
 
 
-def _load(model: type[Strict], path: Path | str):
+def load_model(model: type[Strict], path: Path | str):
+    """Read ``path`` into ``model``; ConfigError naming file and key on any fault."""
     data = read_yaml(path)
     if not isinstance(data, dict):
         raise ConfigError(path, "", f"must be a mapping of keys, got {type(data).__name__}")

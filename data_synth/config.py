@@ -1,0 +1,153 @@
+"""The typed config of synthetic-image generation (``configs/synth.yaml``).
+
+Every range is ``[min, max]``; the renderer draws uniformly from it for each image.
+``cell`` and ``products`` are paths relative to the synth config's own folder.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from pathlib import Path
+from typing import Annotated
+
+from annotated_types import Len
+from pydantic import Field, model_validator
+
+from mixline.config import (
+    CONFIG_DIR,
+    Catalogue,
+    CellConfig,
+    Strict,
+    check_interval,
+    load_catalogue,
+    load_cell,
+    load_model,
+)
+from mixline.yamlio import ConfigError
+
+Range = Annotated[list[float], Len(2, 2)]
+IntRange = Annotated[list[Annotated[int, Field(ge=0)]], Len(2, 2)]
+NonNegative = Annotated[float, Field(ge=0)]
+
+
+class _Ranges(Strict):
+    """A model whose list-of-two fields are all [min, max] intervals."""
+
+    @model_validator(mode="after")
+    def _ordered(self):
+        for name, value in self:
+            if isinstance(value, list) and len(value) == 2 and not isinstance(value[0], list):
+                check_interval(name, value)
+        return self
+
+
+class PoseError(Strict):
+    """Standard deviations of the guidance camera's pose error, per axis."""
+
+    rotation_deg: NonNegative = 0.15
+    translation_mm: NonNegative = 2.0
+
+
+class CameraSynth(Strict):
+    """The guidance camera as rendered: its working resolution and calibration error."""
+
+    #: Working resolution as a fraction of the sensor's (0.25: 2592x1944 -> 648x486).
+    scale: Annotated[float, Field(gt=0, le=1)] = 0.25
+    #: Draw at this many times the resolution and average down, on top of the 4x
+    #: multisampling (1: 4 samples per pixel; 2: 16, at about four times the time).
+    supersample: Annotated[int, Field(ge=1, le=4)] = 1
+    pose_error: PoseError = PoseError()
+
+
+class UnitSynth(_Ranges):
+    """Where and how the unit stands on the belt."""
+
+    #: Product types to draw from, uniformly; empty: every type of the catalogue.
+    products: list[str] = []
+    yaw_deg: Range = [0.0, 360.0]
+    tilt_max_deg: Annotated[float, Field(ge=0, le=10)] = 1.0
+    #: Share of images with no unit at all (for false-positive tests).
+    empty_fraction: Annotated[float, Field(ge=0, le=1)] = 0.05
+
+
+class SceneSynth(_Ranges):
+    """Lights, distractors and clutter around the unit."""
+
+    lights: IntRange = [1, 4]
+    light_height_mm: Range = [1400.0, 3500.0]
+    #: Relative brightness of the lights (1: a well-lit hall).
+    light_intensity: Range = [0.5, 1.6]
+    #: Correlated colour temperature of each light, kelvin.
+    light_kelvin: Range = [3000.0, 6500.0]
+    ambient: Range = [0.05, 0.35]
+    shadow_probability: Annotated[float, Field(ge=0, le=1)] = 0.5
+    #: Boxes, cables and tools on the belt near the unit.
+    distractors: IntRange = [0, 5]
+    #: Chance that one distractor lies over, or hangs above, one of the corners.
+    occluder_probability: Annotated[float, Field(ge=0, le=1)] = 0.25
+    #: Chance of part of another unit at the image border (its corners outside).
+    neighbour_probability: Annotated[float, Field(ge=0, le=1)] = 0.3
+    #: Things on the floor beyond the belt.
+    clutter: IntRange = [3, 10]
+
+
+class SensorSynth(_Ranges):
+    """The monochrome sensor: exposure, gamma, blur and noise applied to the render."""
+
+    exposure: Range = [0.55, 1.25]
+    gamma: Range = [0.8, 1.25]
+    blur_sigma_px: Range = [0.0, 0.9]
+    #: Standard deviation of the read noise, grey levels (of 255).
+    noise_std: Range = [0.5, 3.5]
+    #: Shot noise: variance per grey level of signal.
+    shot_noise: Range = [0.0, 0.08]
+    #: Brightness lost at the image corners (cos^4-like fall-off).
+    vignetting: Range = [0.0, 0.35]
+
+
+class SynthConfig(Strict):
+    """configs/synth.yaml: what to render and how."""
+
+    cell: str = "cell.yaml"
+    products: str = "products.yaml"
+    camera: CameraSynth = CameraSynth()
+    unit: UnitSynth = UnitSynth()
+    scene: SceneSynth = SceneSynth()
+    sensor: SensorSynth = SensorSynth()
+
+
+class SynthSetup:
+    """A loaded synth config with the cell and catalogue it names (paths resolved)."""
+
+    def __init__(self, path: Path | str = CONFIG_DIR / "synth.yaml") -> None:
+        self.path = Path(path)
+        self.config: SynthConfig = load_model(SynthConfig, self.path)
+        base = self.path.resolve().parent
+        self.cell_path = base / self.config.cell
+        self.products_path = base / self.config.products
+        self.cell_config: CellConfig = load_cell(self.cell_path)
+        self.catalogue: Catalogue = load_catalogue(self.products_path)
+        names = self.config.unit.products or self.catalogue.names
+        for i, name in enumerate(names):
+            if name not in self.catalogue.names:
+                raise ConfigError(
+                    self.path,
+                    f"unit.products[{i}]",
+                    f"unknown product {name!r}; {self.products_path.name} has "
+                    f"{self.catalogue.names}",
+                )
+        self.product_names: list[str] = list(names)
+
+    def resolved(self) -> dict:
+        """Everything that decides the images: the synth config, cell and catalogue."""
+        return {
+            "synth": self.config.model_dump(),
+            "cell": self.cell_config.model_dump(),
+            "products": self.catalogue.model_dump(),
+        }
+
+    def fingerprint(self) -> str:
+        """sha256 of resolved(): two datasets with the same seed and fingerprint are equal."""
+        text = json.dumps(self.resolved(), sort_keys=True)
+        return hashlib.sha256(text.encode()).hexdigest()[:16]

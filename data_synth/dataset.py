@@ -1,0 +1,315 @@
+"""Writing a synthetic dataset: ``DIR/images/*.png`` and ``DIR/annotations.json`` (COCO
+keypoints), resumable, with nothing half-written.
+
+    DIR/images/000000.png     grey 8-bit guidance-camera images (working resolution)
+    DIR/annotations.json      COCO keypoints: images (with camera K, dist, T_base_eth),
+                              annotations (keypoints TL, TR, BR, BL, product,
+                              T_eth_object), categories
+    DIR/preview.png           with --preview: a contact sheet with the labels drawn
+    DIR/.synth/               the run's state: manifest (seed, config fingerprint)
+                              and one record per finished image
+
+Every file is written to a temporary name and renamed into place. An image counts as
+done when its record exists (written after its PNG), so a run started again after an
+interruption renders only what is missing, and gives the same files as an
+uninterrupted one: image i depends only on (seed, i).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+from collections.abc import Iterable
+from concurrent.futures import ProcessPoolExecutor
+from multiprocessing import get_context
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from data_synth.config import SynthSetup
+from data_synth.scene import KEYPOINTS, Synthesizer
+from mixline import se3
+from mixline.progress import Progress
+
+FORMAT_VERSION = 1
+CATEGORY = {
+    "id": 1,
+    "name": "outdoor_unit",
+    "supercategory": "product",
+    "keypoints": KEYPOINTS,
+    "skeleton": [[1, 2], [2, 3], [3, 4], [4, 1]],
+}
+#: BGR colours of TL, TR, BR, BL in pictures (red, green, blue, yellow).
+CORNER_BGR = [(40, 40, 230), (40, 200, 40), (230, 90, 30), (20, 210, 230)]
+
+
+class SynthError(RuntimeError):
+    """A dataset that cannot be written: bad output folder, mismatched resume, ..."""
+
+
+# -- small file helpers ---------------------------------------------------------------------
+
+
+def atomic_write_bytes(path: Path, data: bytes) -> None:
+    """Write ``data`` to ``path`` through a temporary file and a rename (never half a file)."""
+    tmp = path.with_name(f"{path.name}.tmp-{os.getpid()}")
+    with open(tmp, "wb") as f:
+        f.write(data)
+    os.replace(tmp, path)
+
+
+def atomic_write_json(path: Path, obj: object) -> None:
+    atomic_write_bytes(path, (json.dumps(obj, separators=(",", ":")) + "\n").encode())
+
+
+def write_png(path: Path, image: np.ndarray) -> None:
+    ok, buf = cv2.imencode(".png", image)
+    if not ok:
+        raise SynthError(f"cannot encode {path.name} as PNG")
+    atomic_write_bytes(path, buf.tobytes())
+
+
+def _round(a, decimals: int) -> list:
+    return np.round(np.asarray(a, float), decimals).tolist()
+
+
+# -- one image ---------------------------------------------------------------------------------
+
+
+def image_name(index: int) -> str:
+    return f"images/{index:06d}.png"
+
+
+def make_record(synth: Synthesizer, index: int, out_dir: Path) -> dict:
+    """Render image ``index``, write its PNG, return its COCO image and annotation."""
+    sample = synth.sample(index)
+    image, corners = synth.render(sample)
+    write_png(out_dir / image_name(index), image)
+    cam = synth.camera
+    record = {
+        "image": {
+            "id": index,
+            "file_name": image_name(index),
+            "width": cam.width_px,
+            "height": cam.height_px,
+            "camera": {
+                "K": _round(cam.K, 9),
+                "dist": _round(cam.dist, 9),
+                "T_base_eth": _round(sample.T_base_eth, 9),
+            },
+        },
+        "annotation": None,
+    }
+    if corners is not None:
+        keypoints = []
+        for uv, v in zip(corners.uv_px, corners.visibility, strict=True):
+            keypoints += [*_round(uv, 4), int(v)] if v > 0 else [0.0, 0.0, 0]
+        box_xyz = se3.transform_points(sample.T_eth_object, sample.product.box_corners_mm)
+        box_uv = cam.project(box_xyz[box_xyz[:, 2] > 0])
+        lo = np.clip(box_uv.min(axis=0), 0, [cam.width_px, cam.height_px])
+        hi = np.clip(box_uv.max(axis=0), 0, [cam.width_px, cam.height_px])
+        w, h = hi - lo
+        record["annotation"] = {
+            "id": index,
+            "image_id": index,
+            "category_id": CATEGORY["id"],
+            "product": sample.product.name,
+            "keypoints": keypoints,
+            "num_keypoints": int(np.count_nonzero(corners.visibility)),
+            "bbox": _round([lo[0], lo[1], w, h], 2),
+            "area": round(float(w * h), 2),
+            "iscrowd": 0,
+            "T_eth_object": _round(sample.T_eth_object, 9),
+        }
+    return record
+
+
+# -- workers -----------------------------------------------------------------------------------
+
+_WORKER: dict = {}
+
+
+def _init_worker(config_path: str, seed: int, out_dir: str, threads: int) -> None:
+    # llvmpipe reads its thread count when the first OpenGL context is made.
+    os.environ["LP_NUM_THREADS"] = str(threads)
+    _WORKER["synth"] = Synthesizer(SynthSetup(config_path), seed)
+    _WORKER["out"] = Path(out_dir)
+
+
+def _work(index: int) -> tuple[int, dict]:
+    return index, make_record(_WORKER["synth"], index, _WORKER["out"])
+
+
+# -- the dataset -------------------------------------------------------------------------------
+
+
+def generate(
+    config_path: Path | str,
+    out_dir: Path | str,
+    n: int,
+    seed: int,
+    workers: int = 1,
+    preview: bool = False,
+    progress: bool = True,
+) -> dict:
+    """Render images 0..n-1 into out_dir (resuming a run there), then write the annotations.
+
+    Returns a summary: {"n", "rendered", "seconds", "images_per_s", "empty", "out"}.
+    Raises SynthError for an unusable output folder or one that holds a dataset of
+    another seed or config, ConfigError for a bad config.
+    """
+    if n < 1:
+        raise SynthError(f"--n must be at least 1, got {n}")
+    if workers < 1:
+        raise SynthError(f"--workers must be at least 1, got {workers}")
+    setup = SynthSetup(config_path)
+    out = Path(out_dir)
+    state = _prepare(out, setup, seed)
+    records = _load_records(state)
+    todo = [i for i in range(n) if i not in records]
+    t0 = time.monotonic()
+    bar = Progress(n, "synth", unit="images", done=n - len(todo)) if progress else None
+    try:
+        for index, record in _render(setup, seed, out, todo, workers):
+            atomic_write_json(state / "records" / f"{index:06d}.json", record)
+            records[index] = record
+            if bar:
+                bar.update()
+    finally:
+        if bar:
+            bar.close()
+    seconds = time.monotonic() - t0
+    _write_annotations(out, setup, seed, [records[i] for i in range(n)])
+    if preview:
+        write_preview(out, [records[i] for i in range(min(n, 16))])
+    empty = sum(records[i]["annotation"] is None for i in range(n))
+    return {
+        "n": n,
+        "rendered": len(todo),
+        "seconds": round(seconds, 2),
+        "images_per_s": round(len(todo) / seconds, 2) if todo and seconds > 0 else None,
+        "empty": empty,
+        "out": str(out),
+    }
+
+
+def _render(
+    setup: SynthSetup, seed: int, out: Path, todo: list[int], workers: int
+) -> Iterable[tuple[int, dict]]:
+    if not todo:
+        return
+    if workers == 1:
+        synth = Synthesizer(setup, seed)
+        try:
+            for index in todo:
+                yield index, make_record(synth, index, out)
+        finally:
+            synth.close()
+        return
+    threads = max(1, (os.cpu_count() or 1) // workers)
+    with ProcessPoolExecutor(
+        max_workers=workers,
+        mp_context=get_context("spawn"),
+        initializer=_init_worker,
+        initargs=(str(setup.path), seed, str(out), threads),
+    ) as pool:
+        try:
+            yield from pool.map(_work, todo, chunksize=1)
+        except BaseException:
+            pool.shutdown(wait=False, cancel_futures=True)
+            raise
+
+
+def _prepare(out: Path, setup: SynthSetup, seed: int) -> Path:
+    """Make out/ ready; check that a dataset already there is this seed's and config's."""
+    state = out / ".synth"
+    manifest = {"format": FORMAT_VERSION, "seed": int(seed), "fingerprint": setup.fingerprint()}
+    try:
+        if out.exists() and not out.is_dir():
+            raise SynthError(f"output {out} exists and is not a folder")
+        if (state / "manifest.json").exists():
+            found = json.loads((state / "manifest.json").read_text())
+            if found != manifest:
+                raise SynthError(
+                    f"{out} holds a dataset of seed {found.get('seed')} and config "
+                    f"{found.get('fingerprint')}; this run is seed {seed}, config "
+                    f"{manifest['fingerprint']}: use another --out (or the same seed and config)"
+                )
+        elif out.exists() and any(out.iterdir()):
+            raise SynthError(f"output folder {out} is not empty and holds no mixline dataset")
+        (out / "images").mkdir(parents=True, exist_ok=True)
+        (state / "records").mkdir(parents=True, exist_ok=True)
+        atomic_write_json(state / "manifest.json", manifest)
+        for folder in (out / "images", state / "records", out):
+            for tmp in folder.glob("*.tmp-*"):
+                tmp.unlink()  # left by a run that was killed mid-write
+    except OSError as exc:
+        raise SynthError(f"cannot write to {out}: {exc.strerror or exc}") from None
+    return state
+
+
+def _load_records(state: Path) -> dict[int, dict]:
+    """Records of finished images (their PNG was written before the record)."""
+    records = {}
+    for path in (state / "records").glob("*.json"):
+        record = json.loads(path.read_text())
+        records[int(record["image"]["id"])] = record
+    return records
+
+
+def _write_annotations(out: Path, setup: SynthSetup, seed: int, records: list[dict]) -> None:
+    cam = records[0]["image"]
+    coco = {
+        "info": {
+            "description": "mixline synthetic guidance-camera images",
+            "seed": int(seed),
+            "config_fingerprint": setup.fingerprint(),
+            "image_size": [cam["width"], cam["height"]],
+            "config": setup.resolved(),
+        },
+        "categories": [CATEGORY],
+        "images": [r["image"] for r in records],
+        "annotations": [r["annotation"] for r in records if r["annotation"] is not None],
+    }
+    atomic_write_json(out / "annotations.json", coco)
+
+
+def draw_labels(image: np.ndarray, annotation: dict | None, text: str | None = None) -> np.ndarray:
+    """(H, W) grey -> (H, W, 3) BGR with the labelled corners drawn: filled when visible,
+    a ring when occluded; TL red, TR green, BR blue, BL yellow. ``text`` (default: the
+    product, or "no unit") goes in the top-left corner."""
+    out = cv2.cvtColor(image, cv2.COLOR_GRAY2BGR) if image.ndim == 2 else image.copy()
+    if text is None:
+        text = annotation["product"] if annotation is not None else "no unit"
+    if annotation is not None:
+        kp = np.asarray(annotation["keypoints"], float).reshape(4, 3)
+        pts = [tuple(int(c) for c in np.rint(p[:2])) for p in kp]
+        for k in range(4):
+            if kp[k, 2] > 0 and kp[(k + 1) % 4, 2] > 0:
+                cv2.line(out, pts[k], pts[(k + 1) % 4], (200, 200, 200), 1, cv2.LINE_AA)
+        for k, (p, v) in enumerate(zip(pts, kp[:, 2], strict=True)):
+            if v > 0:
+                cv2.circle(out, p, 5, CORNER_BGR[k], -1 if v == 2 else 2, cv2.LINE_AA)
+    cv2.putText(out, text, (8, 24), 0, 0.7, (0, 0, 0), 3, cv2.LINE_AA)
+    cv2.putText(out, text, (8, 24), 0, 0.7, (255, 255, 255), 1, cv2.LINE_AA)
+    return out
+
+
+def write_preview(out: Path, records: list[dict], columns: int = 4, scale: float = 0.5) -> Path:
+    """A contact sheet of the given records' images with their labels: out/preview.png."""
+    tiles = []
+    for r in records:
+        image = cv2.imread(str(out / r["image"]["file_name"]), cv2.IMREAD_GRAYSCALE)
+        ann = r["annotation"]
+        text = f"#{r['image']['id']} " + (ann["product"] if ann is not None else "no unit")
+        tile = draw_labels(image, ann, text)
+        tiles.append(cv2.resize(tile, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA))
+    blank = np.zeros_like(tiles[0])
+    while len(tiles) % columns:
+        tiles.append(blank)
+    rows = [np.hstack(tiles[i : i + columns]) for i in range(0, len(tiles), columns)]
+    path = out / "preview.png"
+    write_png(path, np.vstack(rows))
+    return path

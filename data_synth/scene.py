@@ -1,0 +1,454 @@
+"""Random scenes of the mixed line under the guidance camera, and their labels.
+
+A ``Synthesizer`` turns (seed, index) into one image and its labels. Everything an
+image depends on is drawn from ``np.random.default_rng([seed, index])`` and from
+texture pools drawn from the seed alone, so image i is the same whichever worker
+renders it and whether or not the run was interrupted.
+
+Frames: the world is the robot base (cell.md); the belt frame has x along travel and
+z up, its surface at z = 0; the unit's object frame is cell.md's.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from data_synth import meshes, textures
+from data_synth.config import SynthSetup
+from data_synth.meshes import Part
+from data_synth.render import Light, Look, Placed, Renderer, SceneSpec
+from data_synth.sensor import SensorParams, expose, to_grey
+from mixline import se3
+from mixline.camera import Camera, scaled_camera
+from mixline.cell import Cell, T_belt_object_on_belt
+from mixline.config import Product
+
+KEYPOINTS = ["top_left", "top_right", "bottom_right", "bottom_left"]
+#: A corner counts as occluded when something is this much nearer the camera than it.
+OCCLUSION_TOLERANCE_MM = 5.0
+BELT_HALF_WIDTH_MM = 620.0
+FLOOR_Z_MM = -860.0
+
+
+@dataclass(frozen=True)
+class Corners:
+    """Labels of one unit: uv_px (4, 2) distorted pixels (TL, TR, BR, BL), visibility (4,)
+    2 visible, 1 occluded, 0 outside the image (COCO), depth_mm (4,) camera z."""
+
+    uv_px: np.ndarray
+    visibility: np.ndarray
+    depth_mm: np.ndarray
+
+
+@dataclass
+class Sample:
+    """One drawn scene before rendering.
+
+    T_base_eth: the camera pose that renders it (nominal calibration + its error).
+    product / T_base_object: the unit, or None for an empty image.
+    """
+
+    index: int
+    scene: SceneSpec
+    shadows: bool
+    T_base_eth: np.ndarray
+    product: Product | None
+    T_base_object: np.ndarray | None
+    sensor: SensorParams
+    rng: np.random.Generator
+
+    @property
+    def T_eth_object(self) -> np.ndarray | None:
+        if self.T_base_object is None:
+            return None
+        return se3.compose(se3.invert(self.T_base_eth), self.T_base_object)
+
+
+def corner_labels(
+    camera: Camera, T_eth_object: np.ndarray, product: Product, depth_mm: np.ndarray | None
+) -> Corners:
+    """The four top-plate corners in the image, with COCO visibility.
+
+    depth_mm: (H, W) the rendered depth (0 = nothing); a corner inside the image is
+    occluded when the depth at its pixel is more than OCCLUSION_TOLERANCE_MM nearer.
+    Without a depth image, every corner inside the image counts as visible.
+    """
+    xyz_eth = se3.transform_points(T_eth_object, product.top_plate_corners_mm)
+    z = xyz_eth[:, 2]
+    visibility = np.zeros(4, int)
+    uv = np.full((4, 2), np.nan)
+    front = z > 0
+    if np.any(front):
+        uv[front] = camera.project(xyz_eth[front])
+    inside = front & camera.in_image(np.nan_to_num(uv, nan=-1e9))
+    visibility[inside] = 2
+    if depth_mm is not None:
+        for k in np.flatnonzero(inside):
+            col, row = np.rint(uv[k]).astype(int)
+            d = depth_mm[row, col]
+            if 0 < d < z[k] - OCCLUSION_TOLERANCE_MM:
+                visibility[k] = 1
+    return Corners(uv_px=uv, visibility=visibility, depth_mm=z)
+
+
+def kelvin_rgb(kelvin: float) -> tuple[float, float, float]:
+    """Approximate linear RGB of a light of colour temperature ``kelvin`` (max channel 1)."""
+    t = np.clip(kelvin, 1500.0, 12000.0) / 100.0
+    r = 1.0 if t <= 66 else 1.29294 * (t - 60) ** -0.1332
+    g = 0.39008 * np.log(t) - 0.63184 if t <= 66 else 1.12989 * (t - 60) ** -0.0755
+    b = 1.0 if t >= 66 else (0.0 if t <= 19 else 0.54321 * np.log(t - 10) - 1.19625)
+    rgb = np.clip([r, g, b], 0.0, 1.0)
+    return tuple(float(c) for c in rgb / rgb.max())
+
+
+def rectangles_overlap(a_xy: np.ndarray, b_xy: np.ndarray) -> bool:
+    """Do two convex quadrilaterals (4, 2) overlap? (separating-axis test)"""
+    for poly in (a_xy, b_xy):
+        edges = np.roll(poly, -1, axis=0) - poly
+        for e in edges:
+            n = np.array([-e[1], e[0]])
+            pa, pb = a_xy @ n, b_xy @ n
+            if pa.max() < pb.min() or pb.max() < pa.min():
+                return False
+    return True
+
+
+class TexturePool:
+    """Textures drawn once from the dataset's seed, shared by every image and worker."""
+
+    def __init__(self, seed: int, size: int = 6) -> None:
+        rng = np.random.default_rng([seed, 0x7E7])
+        self.belt = [textures.belt(rng) for _ in range(size)]
+        self.floor = [textures.concrete(rng) for _ in range(size)]
+        self.cardboard = [textures.cardboard(rng) for _ in range(size)]
+        self.label = [textures.label(rng) for _ in range(size)]
+        self.sticker = textures.sticker()
+
+    def pick(self, rng: np.random.Generator, name: str) -> np.ndarray:
+        pool = getattr(self, name)
+        return pool[rng.integers(len(pool))]
+
+
+class Synthesizer:
+    """Draws and renders guidance-camera images for one synth config and seed."""
+
+    def __init__(self, setup: SynthSetup, seed: int) -> None:
+        self.setup = setup
+        self.config = setup.config
+        self.seed = int(seed)
+        self.cell = Cell.from_config(setup.cell_config)
+        self.camera = scaled_camera(self.cell.guidance, self.config.camera.scale)
+        self.products = [setup.catalogue.get(n) for n in setup.product_names]
+        self.all_products = list(setup.catalogue.products)
+        self._parts = {
+            p.name: meshes.merged_by_kind(meshes.product_parts(p) + meshes.sticker_parts(p))
+            for p in self.all_products
+        }
+        self.textures = TexturePool(self.seed)
+        # Shapes of the things around the unit, drawn once from the seed like the
+        # textures: each image picks and places some (their buffers are uploaded once).
+        pool_rng = np.random.default_rng([self.seed, 0x3E5])
+        self._pool = {
+            "carton": [meshes.carton(pool_rng) for _ in range(16)],
+            "cable": [meshes.cable(pool_rng) for _ in range(8)],
+            "hanging": [meshes.cable(pool_rng, 2500.0, hanging=True) for _ in range(6)],
+            "tool": [meshes.tool(pool_rng) for _ in range(10)],
+            "clutter": [meshes.floor_clutter(pool_rng) for _ in range(16)],
+        }
+        self._static = [
+            Part(
+                "belt",
+                meshes.box([-3500, -BELT_HALF_WIDTH_MM, -30], [3500, BELT_HALF_WIDTH_MM, 0]),
+                "belt",
+            ),
+            Part(
+                "rail",
+                meshes.box([-3500, -BELT_HALF_WIDTH_MM - 70, -80], [3500, -BELT_HALF_WIDTH_MM, 60]),
+                "rail",
+            ),
+            Part(
+                "rail",
+                meshes.box([-3500, BELT_HALF_WIDTH_MM, -80], [3500, BELT_HALF_WIDTH_MM + 70, 60]),
+                "rail",
+            ),
+            Part(
+                "floor",
+                meshes.box([-8000, -8000, FLOOR_Z_MM - 20], [8000, 8000, FLOOR_Z_MM]),
+                "floor",
+            ),
+        ]
+        self._renderer: Renderer | None = None
+
+    @property
+    def renderer(self) -> Renderer:
+        if self._renderer is None:
+            self._renderer = Renderer()
+        return self._renderer
+
+    def close(self) -> None:
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
+
+    # -- drawing a scene --------------------------------------------------------------------
+
+    def sample(self, index: int) -> Sample:
+        """Draw scene ``index`` (no rendering)."""
+        rng = np.random.default_rng([self.seed, int(index)])
+        cfg = self.config
+        T_base_belt = self.cell.T_base_belt
+        placed: list[Placed] = []
+        for part in self._static:
+            placed.append(Placed(part, T_base_belt, self._look(rng, part.kind, None)))
+
+        product = T_base_object = None
+        footprints: list[np.ndarray] = []
+        if rng.random() >= cfg.unit.empty_fraction:
+            product = self.products[rng.integers(len(self.products))]
+            T_belt_object = self._place_unit(rng, product)
+            T_base_object = se3.compose(T_base_belt, T_belt_object)
+            paint = self._paint(rng, product)
+            for part in self._parts[product.name]:
+                placed.append(Placed(part, T_base_object, self._look(rng, part.kind, paint)))
+            footprints.append(_footprint(product, T_belt_object))
+
+        T_base_eth = self._camera_pose(rng)
+        if rng.random() < cfg.scene.neighbour_probability:
+            placed += self._neighbour(rng, T_base_eth, footprints)
+        placed += self._distractors(rng, footprints, product, T_base_object)
+        placed += self._clutter(rng)
+        lights, shadows = self._lights(rng)
+        scene = SceneSpec(placed, lights, ambient=float(rng.uniform(*cfg.scene.ambient)))
+        s = cfg.sensor
+        sensor = SensorParams(
+            exposure=float(rng.uniform(*s.exposure)),
+            gamma=float(rng.uniform(*s.gamma)),
+            blur_sigma_px=float(rng.uniform(*s.blur_sigma_px)),
+            noise_std=float(rng.uniform(*s.noise_std)),
+            shot_noise=float(rng.uniform(*s.shot_noise)),
+            vignetting=float(rng.uniform(*s.vignetting)),
+        )
+        return Sample(index, scene, shadows, T_base_eth, product, T_base_object, sensor, rng)
+
+    def _place_unit(self, rng: np.random.Generator, product: Product) -> np.ndarray:
+        """T_belt_object: anywhere in the usable area, yaw in range, tilted <= tilt_max."""
+        area = self.cell.usable_area_mm
+        yaw_lo, yaw_hi = np.radians(self.config.unit.yaw_deg)
+        for _ in range(200):
+            yaw = rng.uniform(yaw_lo, yaw_hi)
+            xy = rng.uniform(area[:, 0], area[:, 1])
+            T = T_belt_object_on_belt(product, xy, yaw)
+            corners = se3.transform_points(T, product.top_plate_corners_mm)[:, :2]
+            if np.all(corners >= area[:, 0]) and np.all(corners <= area[:, 1]):
+                break
+        else:  # a unit larger than the area: centre it
+            T = T_belt_object_on_belt(product, area.mean(axis=1), yaw)
+        # Tilt about a random horizontal axis through the centre of the unit's bottom.
+        tilt = np.radians(self.config.unit.tilt_max_deg) * np.sqrt(rng.random())
+        phi = rng.uniform(0, 2 * np.pi)
+        pivot = se3.transform_points(
+            T, [[product.width_mm / 2, product.depth_mm / 2, -product.height_mm]]
+        )[0]
+        R_tilt = se3.R_from_axis_angle(tilt * np.array([np.cos(phi), np.sin(phi), 0.0]))
+        T_tilt = se3.compose(
+            se3.translation(pivot), se3.make_T(R_tilt, [0, 0, 0]), se3.translation(-pivot)
+        )
+        return se3.compose(T_tilt, T)
+
+    def _camera_pose(self, rng: np.random.Generator) -> np.ndarray:
+        """The nominal T_base_eth moved by a calibration-sized error (in the camera frame)."""
+        err = self.config.camera.pose_error
+        rotvec = np.radians(err.rotation_deg) * rng.standard_normal(3)
+        shift = err.translation_mm * rng.standard_normal(3)
+        return se3.compose(self.cell.T_base_eth, se3.make_T(se3.R_from_axis_angle(rotvec), shift))
+
+    def _paint(self, rng: np.random.Generator, product: Product) -> Look:
+        m = product.material
+        lo, hi = np.array(m.rgb_min), np.array(m.rgb_max)
+        rgb = lo + (hi - lo) * np.clip(rng.random() + 0.1 * rng.standard_normal(3), 0, 1)
+        return Look(tuple(rgb), float(rng.uniform(*m.roughness)), float(rng.uniform(*m.metallic)))
+
+    def _look(self, rng: np.random.Generator, kind: str, paint: Look | None) -> Look:
+        """A material for a part of ``kind``; product parts vary around their paint."""
+
+        def grey(lo: float, hi: float) -> tuple[float, float, float]:
+            g = rng.uniform(lo, hi)
+            return tuple(float(c) for c in np.clip(g * (1 + 0.05 * rng.standard_normal(3)), 0, 1))
+
+        if kind in ("paint", "top"):
+            shade = 1.0 if kind == "paint" else rng.uniform(0.96, 1.04)
+            rgb = tuple(float(c) for c in np.clip(np.array(paint.rgb) * shade, 0, 1))
+            return Look(rgb, paint.roughness, paint.metallic)
+        if kind == "dark":
+            return Look(grey(0.03, 0.12), 0.7)
+        if kind == "plastic":
+            return Look(grey(0.08, 0.45), 0.6)
+        if kind == "grille":
+            return Look(grey(0.03, 0.25), 0.5, float(rng.uniform(0, 0.6)))
+        if kind == "label":
+            return Look((1.0, 1.0, 1.0), 0.5, texture=self.textures.pick(rng, "label"))
+        if kind == "sticker":
+            return Look((1.0, 1.0, 1.0), 0.6, texture=self.textures.sticker)
+        if kind == "belt":
+            return Look(
+                (1.0, 1.0, 1.0),
+                0.85,
+                texture=self.textures.pick(rng, "belt"),
+                texture_mm=float(rng.uniform(250, 600)),
+            )
+        if kind == "floor":
+            return Look(
+                (1.0, 1.0, 1.0),
+                0.9,
+                texture=self.textures.pick(rng, "floor"),
+                texture_mm=float(rng.uniform(800, 2500)),
+            )
+        if kind == "cardboard":
+            return Look(
+                (1.0, 1.0, 1.0),
+                0.9,
+                texture=self.textures.pick(rng, "cardboard"),
+                texture_mm=float(rng.uniform(300, 800)),
+            )
+        if kind == "rail":
+            return Look(grey(0.3, 0.8), 0.4, float(rng.uniform(0.3, 0.9)))
+        if kind == "rubber":
+            c = [(0.05, 0.05, 0.05), (0.1, 0.1, 0.3), (0.5, 0.1, 0.05), (0.6, 0.5, 0.1)]
+            return Look(c[rng.integers(len(c))], 0.7)
+        if kind == "metal":
+            return Look(grey(0.2, 0.7), 0.35, float(rng.uniform(0.5, 1.0)))
+        raise ValueError(f"no material for part kind {kind!r}")
+
+    def _pick(self, rng: np.random.Generator, what: str) -> Part:
+        pool = self._pool[what]
+        return pool[rng.integers(len(pool))]
+
+    def _neighbour(self, rng, T_base_eth, footprints) -> list[Placed]:
+        """Part of another unit up- or downstream, at the image border, its corners outside."""
+        product = self.all_products[rng.integers(len(self.all_products))]
+        T_eth_base = se3.invert(T_base_eth)
+        for _ in range(20):
+            x = rng.choice([-1, 1]) * rng.uniform(1100, 1900)
+            y = rng.uniform(-400, 400)
+            T_belt_object = T_belt_object_on_belt(product, [x, y], rng.uniform(-0.3, 0.3))
+            T_base_object = se3.compose(self.cell.T_base_belt, T_belt_object)
+            xyz = se3.transform_points(
+                se3.compose(T_eth_base, T_base_object), product.top_plate_corners_mm
+            )
+            if np.any(xyz[:, 2] <= 0):
+                continue
+            outside = ~self.camera.in_image(self.camera.project(xyz), margin_px=-3.0)
+            fp = _footprint(product, T_belt_object)
+            if np.all(outside) and not any(rectangles_overlap(fp, f) for f in footprints):
+                paint = self._paint(rng, product)
+                return [
+                    Placed(p, T_base_object, self._look(rng, p.kind, paint))
+                    for p in self._parts[product.name]
+                ]
+        return []
+
+    def _distractors(self, rng, footprints, product, T_base_object) -> list[Placed]:
+        cfg = self.config.scene
+        T_base_belt = self.cell.T_base_belt
+        out: list[Placed] = []
+        for _ in range(rng.integers(cfg.distractors[0], cfg.distractors[1] + 1)):
+            kind = rng.choice(["carton", "cable", "tool"], p=[0.4, 0.3, 0.3])
+            part = self._pick(rng, str(kind))
+            for _ in range(20):
+                xy = rng.uniform([-1500, -BELT_HALF_WIDTH_MM + 50], [1500, BELT_HALF_WIDTH_MM - 50])
+                T = se3.make_T(se3.Rz(rng.uniform(0, 2 * np.pi)), [*xy, 0.0])
+                if kind != "carton":
+                    break
+                lo, hi = part.mesh.bounds[:, :2]
+                fp = se3.transform_points(
+                    T,
+                    np.array(
+                        [[lo[0], lo[1], 0], [hi[0], lo[1], 0], [hi[0], hi[1], 0], [lo[0], hi[1], 0]]
+                    ),
+                )
+                if not any(rectangles_overlap(fp[:, :2], f) for f in footprints):
+                    footprints.append(fp[:, :2])
+                    break
+            else:
+                continue
+            out.append(Placed(part, se3.compose(T_base_belt, T), self._look(rng, part.kind, None)))
+        if product is not None and rng.random() < cfg.occluder_probability:
+            out.append(self._occluder(rng, product, T_base_object))
+        return out
+
+    def _occluder(self, rng, product: Product, T_base_object: np.ndarray) -> Placed:
+        """A tool lying on the top plate over a corner, or a cable hanging above one."""
+        corner = product.top_plate_corners_mm[rng.integers(4)]
+        shift = rng.uniform(-60, 60, 2)
+        if rng.random() < 0.5:
+            part = self._pick(rng, "tool")
+            T = se3.make_T(se3.Rz(rng.uniform(0, 2 * np.pi)), [*(corner[:2] + shift), 3.0])
+        else:
+            part = self._pick(rng, "hanging")
+            height = rng.uniform(150, 700)
+            T = se3.make_T(
+                se3.Rz(rng.uniform(0, 2 * np.pi)), [*(corner[:2] + shift), height + 250.0]
+            )
+        return Placed(part, se3.compose(T_base_object, T), self._look(rng, part.kind, None))
+
+    def _clutter(self, rng) -> list[Placed]:
+        lo, hi = self.config.scene.clutter
+        out = []
+        for _ in range(rng.integers(lo, hi + 1)):
+            part = self._pick(rng, "clutter")
+            side = rng.choice([-1, 1])
+            xy = [rng.uniform(-2500, 2500), side * rng.uniform(BELT_HALF_WIDTH_MM + 500, 2200)]
+            T = se3.make_T(se3.Rz(rng.uniform(0, 2 * np.pi)), [*xy, FLOOR_Z_MM])
+            out.append(
+                Placed(
+                    part, se3.compose(self.cell.T_base_belt, T), self._look(rng, part.kind, None)
+                )
+            )
+        return out
+
+    def _lights(self, rng) -> tuple[list[Light], bool]:
+        cfg = self.config.scene
+        n = int(rng.integers(cfg.lights[0], cfg.lights[1] + 1))
+        shadows = bool(rng.random() < cfg.shadow_probability)
+        lights = []
+        for i in range(n):
+            p_belt = [
+                rng.uniform(-2000, 2000),
+                rng.uniform(-1500, 1500),
+                rng.uniform(*cfg.light_height_mm),
+            ]
+            t_belt = [rng.uniform(-600, 600), rng.uniform(-400, 400), 0.0]
+            p, t = se3.transform_points(self.cell.T_base_belt, np.array([p_belt, t_belt]))
+            if i == 0 and shadows:
+                kind = "directional"
+            else:
+                kind = str(rng.choice(["point", "spot"], p=[0.7, 0.3]))
+            intensity = float(rng.uniform(*cfg.light_intensity)) / np.sqrt(n)
+            lights.append(Light(kind, p, t, kelvin_rgb(rng.uniform(*cfg.light_kelvin)), intensity))
+        return lights, shadows
+
+    # -- rendering ---------------------------------------------------------------------------
+
+    def render(self, sample: Sample) -> tuple[np.ndarray, Corners | None]:
+        """The camera image (H, W) uint8 grey and the unit's corner labels (or None)."""
+        view = self.renderer.render(
+            sample.scene,
+            self.camera,
+            sample.T_base_eth,
+            shadows=sample.shadows,
+            supersample=self.config.camera.supersample,
+        )
+        # pyrender's colour is gamma-encoded (1 / 2.2), as a camera with gamma on gives;
+        # the sensor's own gamma varies around it.
+        image = expose(to_grey(view.colour), sample.sensor, sample.rng)
+        corners = None
+        if sample.product is not None:
+            corners = corner_labels(self.camera, sample.T_eth_object, sample.product, view.depth_mm)
+        return image, corners
+
+
+def _footprint(product: Product, T_belt_object: np.ndarray) -> np.ndarray:
+    """(4, 2) the unit's top-plate corners on the belt plane, mm."""
+    return se3.transform_points(T_belt_object, product.top_plate_corners_mm)[:, :2]
