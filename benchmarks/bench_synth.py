@@ -11,16 +11,12 @@ from __future__ import annotations
 
 import argparse
 import os
-import sys
 import tempfile
 import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
-
 from data_synth.config import SynthSetup
 from data_synth.dataset import generate
-from mixline.camera import scaled_camera
 from mixline.config import CONFIG_DIR
 
 
@@ -31,7 +27,7 @@ def main() -> None:
     parser.add_argument("--workers", type=int, nargs="+", default=[1, 2])
     args = parser.parse_args()
     setup = SynthSetup(args.config)
-    cam = scaled_camera(setup.cell_config.cameras.guidance.camera(), setup.config.camera.scale)
+    cam = setup.guidance
     print(f"{args.n} images of {cam.width_px} x {cam.height_px} px, {os.cpu_count()} CPUs")
     rates = {}
     for workers in args.workers:

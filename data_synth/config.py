@@ -14,6 +14,7 @@ from typing import Annotated
 from annotated_types import Len
 from pydantic import Field, model_validator
 
+from mixline.camera import scaled_camera
 from mixline.config import (
     CONFIG_DIR,
     Catalogue,
@@ -138,6 +139,12 @@ class SynthSetup:
                     f"{self.catalogue.names}",
                 )
         self.product_names: list[str] = list(names)
+        try:
+            self.guidance = scaled_camera(
+                self.cell_config.cameras.guidance.camera(), self.config.camera.scale
+            )
+        except ValueError as exc:
+            raise ConfigError(self.path, "camera.scale", str(exc)) from None
 
     def resolved(self) -> dict:
         """Everything that decides the images: the synth config, cell and catalogue."""

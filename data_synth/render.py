@@ -199,16 +199,18 @@ class Renderer:
         K[:2, :2] *= ss
         K[:2, 2] = (K[:2, 2] + 0.5) * ss - 0.5  # the same pixel centres at s times the size
         fx, fy, cx, cy = gl_intrinsics(K)
-        gl_scene = pyr.Scene(bg_color=[*scene.background, 1.0], ambient_light=[scene.ambient] * 3)
+        gl_scene = _ordered_scene_class(pyr)(
+            bg_color=[*scene.background, 1.0], ambient_light=[scene.ambient] * 3
+        )
         used: set[tuple] = set()
-        for placed in scene.placed:
-            gl_scene.add(self._mesh(placed, used), pose=placed.T_world_part)
+        for i, placed in enumerate(scene.placed):
+            gl_scene.add(self._mesh(placed, used), name=f"{i:06d}", pose=placed.T_world_part)
         gl_scene.add(
             pyr.IntrinsicsCamera(fx, fy, cx, cy, znear=Z_NEAR_MM, zfar=Z_FAR_MM),
             pose=gl_camera_pose(T_world_cam),
         )
-        for light in scene.lights:
-            self._add_light(gl_scene, light)
+        for i, light in enumerate(scene.lights):
+            self._add_light(gl_scene, light, f"{i:06d}")
         flags = pyr.RenderFlags.NONE
         if shadows:
             flags |= pyr.RenderFlags.SHADOWS_DIRECTIONAL
@@ -269,7 +271,7 @@ class Renderer:
             baseColorTexture=texture,
         )
 
-    def _add_light(self, gl_scene, light: Light) -> None:
+    def _add_light(self, gl_scene, light: Light, name: str) -> None:
         pyr = self._pyrender
         position = np.asarray(light.position_mm, float)
         pose = _light_pose(position, np.asarray(light.target_mm, float))
@@ -288,7 +290,31 @@ class Renderer:
                 )
             else:
                 raise ValueError(f"unknown light kind {light.kind!r}")
-        gl_scene.add(gl_light, pose=pose)
+        gl_scene.add(gl_light, name=name, pose=pose)
+
+
+_ORDERED_SCENE: list[type] = []
+
+
+def _ordered_scene_class(pyr) -> type:
+    """pyrender.Scene whose mesh and light nodes come in the order they were added (by
+    name). pyrender keeps them in sets, so draw order (which surface wins a depth tie)
+    and the order lights are summed in would follow memory addresses: the same scene
+    could render a grey level differently from one run to the next."""
+    if not _ORDERED_SCENE:
+
+        class OrderedScene(pyr.Scene):
+            @property
+            def mesh_nodes(self):
+                return sorted(self._mesh_nodes, key=lambda n: n.name)
+
+            @property
+            def light_nodes(self):
+                nodes = self._point_light_nodes | self._spot_light_nodes
+                return sorted(nodes | self._directional_light_nodes, key=lambda n: n.name)
+
+        _ORDERED_SCENE.append(OrderedScene)
+    return _ORDERED_SCENE[0]
 
 
 def _trim(cache: OrderedDict, size: int = 256) -> None:

@@ -18,10 +18,10 @@ import numpy as np
 from data_synth import meshes, textures
 from data_synth.config import SynthSetup
 from data_synth.meshes import Part
-from data_synth.render import Light, Look, Placed, Renderer, SceneSpec
+from data_synth.render import Light, Look, Placed, Renderer, SceneSpec, View
 from data_synth.sensor import SensorParams, expose, to_grey
 from mixline import se3
-from mixline.camera import Camera, scaled_camera
+from mixline.camera import Camera
 from mixline.cell import Cell, T_belt_object_on_belt
 from mixline.config import Product
 
@@ -139,7 +139,7 @@ class Synthesizer:
         self.config = setup.config
         self.seed = int(seed)
         self.cell = Cell.from_config(setup.cell_config)
-        self.camera = scaled_camera(self.cell.guidance, self.config.camera.scale)
+        self.camera = setup.guidance
         self.products = [setup.catalogue.get(n) for n in setup.product_names]
         self.all_products = list(setup.catalogue.products)
         self._parts = {
@@ -447,6 +447,18 @@ class Synthesizer:
         if sample.product is not None:
             corners = corner_labels(self.camera, sample.T_eth_object, sample.product, view.depth_mm)
         return image, corners
+
+    def view(self, sample: Sample, camera: Camera, T_base_cam: np.ndarray) -> View:
+        """The sample's scene, lit as drawn, from any camera at T_base_cam (4, 4, OpenCV
+        frame, mm): the inspection camera at a target's viewpoint, for instance. Colour as
+        rendered (no sensor model)."""
+        return self.renderer.render(
+            sample.scene,
+            camera,
+            T_base_cam,
+            shadows=sample.shadows,
+            supersample=self.config.camera.supersample,
+        )
 
 
 def _footprint(product: Product, T_belt_object: np.ndarray) -> np.ndarray:

@@ -107,7 +107,7 @@ def sticker(size_px: int = 400, radius_frac: float = 15.0 / 40.0) -> np.ndarray:
     out = np.full((size_px, size_px, 3), 250, np.uint8)
     c = size_px // 2
     r = round(radius_frac * size_px)
-    thick = max(2, size_px // 100)
+    thick = max(2, size_px // 50)  # 0.8 mm lines on a 40 mm sticker
     cv2.circle(out, (c, c), r, (10, 10, 10), thick, cv2.LINE_AA)
     tip = int(size_px * 0.46)
     cv2.arrowedLine(out, (c, c), (c + tip, c), (200, 20, 20), thick, cv2.LINE_AA, tipLength=0.08)

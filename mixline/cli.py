@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import re
 import sys
 from pathlib import Path
@@ -291,7 +292,9 @@ def build_parser() -> argparse.ArgumentParser:
     synth.add_argument("--out", type=Path, required=True, metavar="DIR", help="output folder")
     synth.add_argument("--n", type=int, required=True, help="number of images")
     synth.add_argument("--seed", type=int, required=True, help="same seed, same images")
-    synth.add_argument("--workers", type=int, default=1, help="rendering processes")
+    synth.add_argument(
+        "--workers", type=int, default=os.cpu_count() or 1, help="rendering processes (all CPUs)"
+    )
     synth.add_argument(
         "--preview", action="store_true", help="also write DIR/preview.png, labels drawn"
     )

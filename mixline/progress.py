@@ -39,6 +39,7 @@ class Progress:
         self.width = width
         self.t0 = time.monotonic()
         self._last = -1e9
+        self._drawn = None
         self._draw(force=True)
 
     @property
@@ -53,9 +54,9 @@ class Progress:
 
     def _draw(self, force: bool = False) -> None:
         now = time.monotonic()
-        if not force and now - self._last < self.every_s:
+        if (not force and now - self._last < self.every_s) or self._drawn == self.done:
             return
-        self._last = now
+        self._last, self._drawn = now, self.done
         frac = self.done / self.total if self.total else 1.0
         filled = round(frac * self.width)
         rate = self.rate

@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from mixline.camera import Camera, project_points, undistort_pixels
+from mixline.camera import Camera, project_points, scaled_camera, undistort_pixels
 
 K = np.array([[1000.0, 0.0, 640.0], [0.0, 1000.0, 480.0], [0.0, 0.0, 1.0]])
 
@@ -50,3 +50,24 @@ def test_in_image_respects_border_and_margin():
 def test_distortion_length_is_checked():
     with pytest.raises(ValueError, match="coefficients"):
         Camera(10, 10, K, np.zeros(3))
+
+
+def test_scaled_camera_keeps_pixel_centres():
+    K = np.array([[1000.0, 0, 1295.5], [0, 1000.0, 971.5], [0, 0, 1]])
+    cam = Camera(2592, 1944, K, np.zeros(5))
+    quarter = scaled_camera(cam, 0.25)
+    assert (quarter.width_px, quarter.height_px) == (648, 486)
+    # The image centre stays the image centre: (2592 - 1) / 2 -> (648 - 1) / 2.
+    np.testing.assert_allclose(quarter.K[:2, 2], [323.5, 242.5])
+    assert quarter.K[0, 0] == 250.0
+    # A point seen at full-resolution pixel u sees the quarter pixel (u + 0.5) / 4 - 0.5.
+    p = np.array([[120.0, -80.0, 1500.0]])
+    np.testing.assert_allclose(quarter.project(p), (cam.project(p) + 0.5) / 4 - 0.5, atol=1e-9)
+
+
+def test_scaled_camera_refuses_fractional_sizes():
+    cam = Camera(2592, 1944, np.eye(3), np.zeros(5))
+    with pytest.raises(ValueError, match="not whole pixels"):
+        scaled_camera(cam, 0.3)
+    with pytest.raises(ValueError, match=r"\(0, 1\]"):
+        scaled_camera(cam, 1.5)

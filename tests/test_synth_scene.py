@@ -1,0 +1,142 @@
+"""Drawing scenes: where units stand, how many images are empty, the camera's error."""
+
+import numpy as np
+import pytest
+import yaml
+
+from data_synth.config import SynthSetup
+from data_synth.scene import Synthesizer, kelvin_rgb, rectangles_overlap
+from mixline import se3
+from mixline.config import CONFIG_DIR
+
+N = 160
+
+
+def _setup(tmp_path, **sections) -> SynthSetup:
+    """configs/synth.yaml with some sections changed, written beside copies of the cell
+    and catalogue."""
+    data = yaml.safe_load((CONFIG_DIR / "synth.yaml").read_text())
+    for key, value in sections.items():
+        data[key] = {**data.get(key, {}), **value}
+    data["cell"] = str(CONFIG_DIR / "cell.yaml")
+    data["products"] = str(CONFIG_DIR / "products.yaml")
+    path = tmp_path / "synth.yaml"
+    path.write_text(yaml.safe_dump(data))
+    return SynthSetup(path)
+
+
+@pytest.fixture(scope="module")
+def samples():
+    synth = Synthesizer(SynthSetup(), seed=11)
+    return synth, [synth.sample(i) for i in range(N)]
+
+
+def test_units_stand_in_the_usable_area_tilted_at_most_one_degree(samples, cell):
+    synth, drawn = samples
+    T_belt_base = se3.invert(cell.T_base_belt)
+    lo, hi = cell.usable_area_mm.T
+    units = [s for s in drawn if s.product is not None]
+    for s in units:
+        T_belt_object = se3.compose(T_belt_base, s.T_base_object)
+        xy = se3.transform_points(T_belt_object, s.product.top_plate_corners_mm)[:, :2]
+        assert np.all(xy >= lo - 10) and np.all(xy <= hi + 10)  # tilt moves corners < 10 mm
+        tilt = np.degrees(np.arccos(np.clip(T_belt_object[2, 2], -1, 1)))
+        assert tilt <= 1.0 + 1e-9
+        # The bottom stays on the belt: its lowest corner within tilt of z = 0.
+        bottom = se3.transform_points(T_belt_object, s.product.box_corners_mm[4:])[:, 2]
+        assert abs(bottom.min()) < 10.0
+    yaws = [
+        np.degrees(np.arctan2(*se3.compose(T_belt_base, s.T_base_object)[[1, 0], 0])) % 360
+        for s in units
+    ]
+    assert np.histogram(yaws, bins=4, range=(0, 360))[0].min() >= len(units) / 8  # all round
+    assert {s.product.name for s in units} == set(synth.setup.product_names)
+
+
+def test_about_five_percent_of_images_are_empty(samples):
+    _, drawn = samples
+    empty = sum(s.product is None for s in drawn)
+    # Binomial(160, 0.05): mean 8, P(outside 1..19) < 0.1 %.
+    assert 1 <= empty <= 19
+
+
+def test_camera_pose_error_has_the_configured_size(samples, cell):
+    _, drawn = samples
+    rot_deg, shift_mm = [], []
+    for s in drawn:
+        delta = se3.compose(se3.invert(cell.T_base_eth), s.T_base_eth)
+        rot_deg.append(np.degrees(se3.axis_angle_from_R(delta[:3, :3])))
+        shift_mm.append(delta[:3, 3])
+    # Defaults: 0.15 deg and 2 mm standard deviation per axis.
+    assert np.std(rot_deg, axis=0) == pytest.approx([0.15] * 3, rel=0.3)
+    assert np.std(shift_mm, axis=0) == pytest.approx([2.0] * 3, rel=0.3)
+
+
+def test_same_seed_and_index_give_the_same_scene():
+    a, b = Synthesizer(SynthSetup(), 5), Synthesizer(SynthSetup(), 5)
+    for i in (0, 7):
+        sa, sb = a.sample(i), b.sample(i)
+        np.testing.assert_array_equal(sa.T_base_eth, sb.T_base_eth)
+        assert [p.part.name for p in sa.scene.placed] == [p.part.name for p in sb.scene.placed]
+        assert sa.sensor == sb.sensor
+    assert not np.array_equal(a.sample(1).T_base_eth, a.sample(2).T_base_eth)
+
+
+def test_empty_fraction_and_yaw_range_are_obeyed(tmp_path):
+    synth = Synthesizer(
+        _setup(
+            tmp_path,
+            unit={
+                "empty_fraction": 0.0,
+                "yaw_deg": [80, 100],
+                "tilt_max_deg": 0.0,
+                "products": ["large-955"],
+            },
+        ),
+        1,
+    )
+    for i in range(15):
+        s = synth.sample(i)
+        assert s.product.name == "large-955"
+        T = se3.compose(se3.invert(synth.cell.T_base_belt), s.T_base_object)
+        assert 80 <= np.degrees(np.arctan2(T[1, 0], T[0, 0])) <= 100
+        assert T[2, 2] == pytest.approx(1.0)
+    none = Synthesizer(_setup(tmp_path, unit={"empty_fraction": 1.0}), 1)
+    assert all(none.sample(i).product is None for i in range(5))
+
+
+def test_rectangles_overlap():
+    square = np.array([[0, 0], [1, 0], [1, 1], [0, 1]], float)
+    assert rectangles_overlap(square, square + 0.5)
+    assert not rectangles_overlap(square, square + np.array([1.01, 0.0]))
+    diamond = np.array([[0, -1], [1, 0], [0, 1], [-1, 0]], float) * 0.7 + [1.9, 1.9]
+    assert not rectangles_overlap(square, diamond)  # bounding boxes overlap, shapes do not
+
+
+def test_kelvin_rgb_is_warm_to_cool():
+    warm, cool = kelvin_rgb(3000), kelvin_rgb(6500)
+    assert warm[0] == 1.0 and warm[2] < 0.7
+    assert max(cool) == 1.0 and min(cool) > 0.9
+
+
+def test_view_from_the_inspection_camera_at_the_label_target(tmp_path, cell):
+    """Synthesizer.view renders a drawn scene from any camera: at the front label's preset
+    viewpoint the inspection camera sees the sticker at 270 mm on its optical axis."""
+    from mixline.camera import scaled_camera
+
+    setup = _setup(
+        tmp_path,
+        unit={"empty_fraction": 0.0, "products": ["compact-700"]},
+        scene={"distractors": [0, 0], "occluder_probability": 0.0, "neighbour_probability": 0.0},
+    )
+    synth = Synthesizer(setup, 3)
+    sample = synth.sample(0)
+    target = sample.product.target("front-label")
+    T_base_eih = se3.compose(
+        sample.T_base_object, target.T_object_target.T, se3.invert(target.T_eih_target.T)
+    )
+    eih = scaled_camera(cell.inspection, 0.25)
+    view = synth.view(sample, eih, T_base_eih)
+    cx, cy = np.rint(eih.K[:2, 2]).astype(int)
+    assert view.depth_mm[cy, cx] == pytest.approx(268.8, abs=0.5)
+    assert view.colour.shape == (eih.height_px, eih.width_px, 3)

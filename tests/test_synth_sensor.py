@@ -1,0 +1,45 @@
+"""The monochrome sensor model."""
+
+import numpy as np
+import pytest
+
+from data_synth.sensor import SensorParams, expose, to_grey, vignetting_gain
+
+
+def test_grey_weights_sum_to_one():
+    assert to_grey(np.ones((2, 2, 3)))[0, 0] == pytest.approx(1.0)
+    assert to_grey(np.array([[[1.0, 0.0, 0.0]]]))[0, 0] == pytest.approx(0.299)
+
+
+def test_vignetting_is_one_at_the_centre_and_one_minus_strength_at_the_corners():
+    g = vignetting_gain(101, 61, 0.3)
+    assert g[30, 50] == pytest.approx(1.0)
+    for r, c in [(0, 0), (0, 100), (60, 0), (60, 100)]:
+        assert g[r, c] == pytest.approx(0.7)
+
+
+def test_plain_exposure_maps_levels_exactly():
+    grey = np.linspace(0.0, 1.0, 256, dtype=np.float32).reshape(16, 16)
+    params = SensorParams(exposure=0.5, auto_exposure=False)
+    out = expose(grey, params, np.random.default_rng(0))
+    np.testing.assert_array_equal(out.ravel(), np.rint(np.linspace(0, 127.5, 256)).astype(np.uint8))
+
+
+def test_gamma_brightens_mid_grey():
+    grey = np.full((4, 4), 0.25, np.float32)
+    out = expose(grey, SensorParams(gamma=2.0, auto_exposure=False), np.random.default_rng(0))
+    assert out[0, 0] == round(0.5 * 255)
+
+
+def test_read_noise_has_the_configured_spread():
+    grey = np.full((200, 200), 0.5, np.float32)
+    out = expose(grey, SensorParams(noise_std=3.0, auto_exposure=False), np.random.default_rng(1))
+    assert out.astype(float).std() == pytest.approx(3.0, rel=0.05)
+    assert out.astype(float).mean() == pytest.approx(127.5, abs=0.2)
+
+
+def test_auto_exposure_puts_the_99th_percentile_at_eighty_percent():
+    rng = np.random.default_rng(2)
+    grey = rng.uniform(0, 0.2, (100, 100)).astype(np.float32)
+    out = expose(grey, SensorParams(), rng)
+    assert np.percentile(out, 99) == pytest.approx(0.8 * 255, abs=1.5)
