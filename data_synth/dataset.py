@@ -177,13 +177,15 @@ def generate(
             records[index] = record
             if bar:
                 bar.update()
+        seconds = time.monotonic() - t0
+        _write_annotations(out, setup, seed, [records[i] for i in range(n)])
+        if preview:
+            write_preview(out, [records[i] for i in range(min(n, 16))])
+    except OSError as exc:  # disk full, folder removed under us, ...
+        raise SynthError(f"cannot write to {out}: {exc.strerror or exc}") from None
     finally:
         if bar:
             bar.close()
-    seconds = time.monotonic() - t0
-    _write_annotations(out, setup, seed, [records[i] for i in range(n)])
-    if preview:
-        write_preview(out, [records[i] for i in range(min(n, 16))])
     empty = sum(records[i]["annotation"] is None for i in range(n))
     return {
         "n": n,
