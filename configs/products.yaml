@@ -1,7 +1,9 @@
 # The product catalogue of the mixed line: air-conditioner outdoor units.
 # Object frame (cell.md): origin at the top plate's bottom-left corner (front-left,
 # seen from above with the front edge at the bottom), x along the width, y along the
-# depth towards the back, z up; the body lies at -height_mm <= z <= 0.
+# depth towards the back, z up; the body lies at -height_mm <= z <= 0. The corners are
+# those of the flat top face, exactly width x depth over the body; the top plate's bend
+# (edge_radius_mm) and lip (lip_mm, folded down) overhang the body by the edge radius.
 # Features on a side face are placed in that face's (u, v) coordinates, mm:
 #   front (y = 0) and back (y = depth): (x, z);  left (x = 0) and right (x = width): (y, z).
 # The light screen measures (width_mm, height_mm): no two types may be within its

@@ -1,6 +1,7 @@
 # Synthetic guidance-camera images of the mixed line: `mixline synth --config THIS`.
-# Ranges are [min, max]: each image draws uniformly from them. Paths are relative to
-# this file. Defaults cover a real line's variety; narrow them to study one effect.
+# Ranges are [min, max]: each image draws uniformly from them. Defaults cover a real
+# line's variety; narrow them to study one effect. Paths are relative to this file
+# (left out: the bundled configs/cell.yaml and configs/products.yaml).
 cell: cell.yaml
 products: products.yaml
 

@@ -12,7 +12,7 @@ from pathlib import Path
 from typing import Annotated
 
 from annotated_types import Len
-from pydantic import Field, model_validator
+from pydantic import AfterValidator, Field
 
 from mixline.camera import scaled_camera
 from mixline.config import (
@@ -20,27 +20,32 @@ from mixline.config import (
     Catalogue,
     CellConfig,
     Strict,
-    check_interval,
     load_catalogue,
     load_cell,
     load_model,
 )
 from mixline.yamlio import ConfigError
 
-Range = Annotated[list[float], Len(2, 2)]
-IntRange = Annotated[list[Annotated[int, Field(ge=0)]], Len(2, 2)]
+
+def _ordered(value: list) -> list:
+    if not value[0] <= value[1]:
+        raise ValueError(f"must be [min, max] with min <= max, got {value}")
+    return value
+
+
+def _range(**bounds) -> object:
+    """[min, max] of floats within ``bounds`` (pydantic Field constraints), ordered."""
+    return Annotated[list[Annotated[float, Field(**bounds)]], Len(2, 2), AfterValidator(_ordered)]
+
+
+Range = _range()
+PositiveRange = _range(gt=0)
+NonNegativeRange = _range(ge=0)
+UnitRange = _range(ge=0, le=1)
+KelvinRange = _range(ge=1500, le=12000)
+IntRange = Annotated[list[Annotated[int, Field(ge=0)]], Len(2, 2), AfterValidator(_ordered)]
 NonNegative = Annotated[float, Field(ge=0)]
-
-
-class _Ranges(Strict):
-    """A model whose list-of-two fields are all [min, max] intervals."""
-
-    @model_validator(mode="after")
-    def _ordered(self):
-        for name, value in self:
-            if isinstance(value, list) and len(value) == 2 and not isinstance(value[0], list):
-                check_interval(name, value)
-        return self
+Probability = Annotated[float, Field(ge=0, le=1)]
 
 
 class PoseError(Strict):
@@ -61,7 +66,7 @@ class CameraSynth(Strict):
     pose_error: PoseError = PoseError()
 
 
-class UnitSynth(_Ranges):
+class UnitSynth(Strict):
     """Where and how the unit stands on the belt."""
 
     #: Product types to draw from, uniformly; empty: every type of the catalogue.
@@ -69,49 +74,50 @@ class UnitSynth(_Ranges):
     yaw_deg: Range = [0.0, 360.0]
     tilt_max_deg: Annotated[float, Field(ge=0, le=10)] = 1.0
     #: Share of images with no unit at all (for false-positive tests).
-    empty_fraction: Annotated[float, Field(ge=0, le=1)] = 0.05
+    empty_fraction: Probability = 0.05
 
 
-class SceneSynth(_Ranges):
+class SceneSynth(Strict):
     """Lights, distractors and clutter around the unit."""
 
     lights: IntRange = [1, 4]
-    light_height_mm: Range = [1400.0, 3500.0]
+    light_height_mm: PositiveRange = [1400.0, 3500.0]
     #: Relative brightness of the lights (1: a well-lit hall).
-    light_intensity: Range = [0.5, 1.6]
+    light_intensity: NonNegativeRange = [0.5, 1.6]
     #: Correlated colour temperature of each light, kelvin.
-    light_kelvin: Range = [3000.0, 6500.0]
-    ambient: Range = [0.05, 0.35]
-    shadow_probability: Annotated[float, Field(ge=0, le=1)] = 0.5
+    light_kelvin: KelvinRange = [3000.0, 6500.0]
+    ambient: UnitRange = [0.05, 0.35]
+    shadow_probability: Probability = 0.5
     #: Boxes, cables and tools on the belt near the unit.
     distractors: IntRange = [0, 5]
     #: Chance that one distractor lies over, or hangs above, one of the corners.
-    occluder_probability: Annotated[float, Field(ge=0, le=1)] = 0.25
+    occluder_probability: Probability = 0.25
     #: Chance of part of another unit at the image border (its corners outside).
-    neighbour_probability: Annotated[float, Field(ge=0, le=1)] = 0.3
+    neighbour_probability: Probability = 0.3
     #: Things on the floor beyond the belt.
     clutter: IntRange = [3, 10]
 
 
-class SensorSynth(_Ranges):
+class SensorSynth(Strict):
     """The monochrome sensor: exposure, gamma, blur and noise applied to the render."""
 
-    exposure: Range = [0.55, 1.25]
-    gamma: Range = [0.8, 1.25]
-    blur_sigma_px: Range = [0.0, 0.9]
+    exposure: PositiveRange = [0.55, 1.25]
+    gamma: PositiveRange = [0.8, 1.25]
+    blur_sigma_px: NonNegativeRange = [0.0, 0.9]
     #: Standard deviation of the read noise, grey levels (of 255).
-    noise_std: Range = [0.5, 3.5]
+    noise_std: NonNegativeRange = [0.5, 3.5]
     #: Shot noise: variance per grey level of signal.
-    shot_noise: Range = [0.0, 0.08]
+    shot_noise: NonNegativeRange = [0.0, 0.08]
     #: Brightness lost at the image corners (cos^4-like fall-off).
-    vignetting: Range = [0.0, 0.35]
+    vignetting: UnitRange = [0.0, 0.35]
 
 
 class SynthConfig(Strict):
     """configs/synth.yaml: what to render and how."""
 
-    cell: str = "cell.yaml"
-    products: str = "products.yaml"
+    #: Cell and catalogue, relative to this file; left out: the bundled configs/ ones.
+    cell: str | None = None
+    products: str | None = None
     camera: CameraSynth = CameraSynth()
     unit: UnitSynth = UnitSynth()
     scene: SceneSynth = SceneSynth()
@@ -125,8 +131,9 @@ class SynthSetup:
         self.path = Path(path)
         self.config: SynthConfig = load_model(SynthConfig, self.path)
         base = self.path.resolve().parent
-        self.cell_path = base / self.config.cell
-        self.products_path = base / self.config.products
+        cell, products = self.config.cell, self.config.products
+        self.cell_path = base / cell if cell else CONFIG_DIR / "cell.yaml"
+        self.products_path = base / products if products else CONFIG_DIR / "products.yaml"
         self.cell_config: CellConfig = load_cell(self.cell_path)
         self.catalogue: Catalogue = load_catalogue(self.products_path)
         names = self.config.unit.products or self.catalogue.names

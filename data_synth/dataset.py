@@ -22,6 +22,7 @@ import os
 import time
 from collections.abc import Iterable
 from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
 from multiprocessing import get_context
 from pathlib import Path
 
@@ -57,6 +58,8 @@ def atomic_write_bytes(path: Path, data: bytes) -> None:
     tmp = path.with_name(f"{path.name}.tmp-{os.getpid()}")
     with open(tmp, "wb") as f:
         f.write(data)
+        f.flush()
+        os.fsync(f.fileno())  # on disk before the name points at it (power loss)
     os.replace(tmp, path)
 
 
@@ -131,10 +134,11 @@ def make_record(synth: Synthesizer, index: int, out_dir: Path) -> dict:
 _WORKER: dict = {}
 
 
-def _init_worker(config_path: str, seed: int, out_dir: str, threads: int) -> None:
+def _init_worker(setup: SynthSetup, seed: int, out_dir: str, threads: int) -> None:
     # llvmpipe reads its thread count when the first OpenGL context is made.
     os.environ["LP_NUM_THREADS"] = str(threads)
-    _WORKER["synth"] = Synthesizer(SynthSetup(config_path), seed)
+    # The setup the main process loaded and fingerprinted, not the file read again.
+    _WORKER["synth"] = Synthesizer(setup, seed)
     _WORKER["out"] = Path(out_dir)
 
 
@@ -164,10 +168,22 @@ def generate(
         raise SynthError(f"--n must be at least 1, got {n}")
     if workers < 1:
         raise SynthError(f"--workers must be at least 1, got {workers}")
+    if seed < 0:
+        raise SynthError(f"--seed must be a whole number >= 0, got {seed}")
     setup = SynthSetup(config_path)
     out = Path(out_dir)
+    with _Lock(out):
+        return _generate(setup, out, n, seed, workers, preview, progress)
+
+
+def _generate(setup, out, n, seed, workers, preview, progress) -> dict:
     state = _prepare(out, setup, seed)
-    records = _load_records(state)
+    records = _load_records(out, state)
+    if records and max(records) >= n:
+        raise SynthError(
+            f"{out} already holds {max(records) + 1} images; --n {n} would leave some out of "
+            f"annotations.json: use --n {max(records) + 1} or more, or another --out"
+        )
     todo = [i for i in range(n) if i not in records]
     t0 = time.monotonic()
     bar = Progress(n, "synth", unit="images", done=n - len(todo)) if progress else None
@@ -215,13 +231,67 @@ def _render(
         max_workers=workers,
         mp_context=get_context("spawn"),
         initializer=_init_worker,
-        initargs=(str(setup.path), seed, str(out), threads),
+        initargs=(setup, seed, str(out), threads),
     ) as pool:
         try:
             yield from pool.map(_work, todo, chunksize=1)
+        except BrokenProcessPool as exc:
+            raise SynthError(f"a rendering worker died ({exc}); run again to go on") from None
         except BaseException:
             pool.shutdown(wait=False, cancel_futures=True)
             raise
+
+
+class _Lock:
+    """One run per output folder: out/.synth/lock holds the writer's pid."""
+
+    def __init__(self, out: Path) -> None:
+        self.path = out / ".synth" / "lock"
+
+    def __enter__(self) -> _Lock:
+        try:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            for _ in range(2):
+                try:
+                    fd = os.open(self.path, os.O_CREAT | os.O_EXCL | os.O_WRONLY)
+                except FileExistsError:
+                    pid = _read_pid(self.path)
+                    if pid is not None and _alive(pid):
+                        raise SynthError(
+                            f"another synth run (pid {pid}) is writing {self.path.parent.parent}"
+                        ) from None
+                    self.path.unlink(missing_ok=True)  # left by a run that was killed
+                    continue
+                with os.fdopen(fd, "w") as f:
+                    f.write(str(os.getpid()))
+                return self
+        except OSError as exc:
+            raise SynthError(
+                f"cannot write to {self.path.parent.parent}: {exc.strerror or exc}"
+            ) from None
+        raise SynthError(f"cannot take the lock {self.path}")
+
+    def __exit__(self, *exc) -> None:
+        self.path.unlink(missing_ok=True)
+        if not any(self.path.parent.iterdir()):
+            self.path.parent.rmdir()  # a refused folder keeps no trace of us
+
+
+def _read_pid(path: Path) -> int | None:
+    try:
+        return int(path.read_text().strip())
+    except (OSError, ValueError):
+        return None
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
 
 
 def _prepare(out: Path, setup: SynthSetup, seed: int) -> Path:
@@ -233,13 +303,13 @@ def _prepare(out: Path, setup: SynthSetup, seed: int) -> Path:
             raise SynthError(f"output {out} exists and is not a folder")
         if (state / "manifest.json").exists():
             found = json.loads((state / "manifest.json").read_text())
-            if found != manifest:
+            if found != manifest and any((state / "records").glob("*.json")):
                 raise SynthError(
                     f"{out} holds a dataset of seed {found.get('seed')} and config "
                     f"{found.get('fingerprint')}; this run is seed {seed}, config "
                     f"{manifest['fingerprint']}: use another --out (or the same seed and config)"
                 )
-        elif out.exists() and any(out.iterdir()):
+        elif any(p.name != ".synth" for p in out.iterdir()):
             raise SynthError(f"output folder {out} is not empty and holds no mixline dataset")
         (out / "images").mkdir(parents=True, exist_ok=True)
         (state / "records").mkdir(parents=True, exist_ok=True)
@@ -252,12 +322,13 @@ def _prepare(out: Path, setup: SynthSetup, seed: int) -> Path:
     return state
 
 
-def _load_records(state: Path) -> dict[int, dict]:
-    """Records of finished images (their PNG was written before the record)."""
+def _load_records(out: Path, state: Path) -> dict[int, dict]:
+    """Records of finished images: written after their PNG, and the PNG still there."""
     records = {}
     for path in (state / "records").glob("*.json"):
         record = json.loads(path.read_text())
-        records[int(record["image"]["id"])] = record
+        if (out / record["image"]["file_name"]).is_file():
+            records[int(record["image"]["id"])] = record
     return records
 
 
@@ -269,6 +340,8 @@ def _write_annotations(out: Path, setup: SynthSetup, seed: int, records: list[di
             "seed": int(seed),
             "config_fingerprint": setup.fingerprint(),
             "image_size": [cam["width"], cam["height"]],
+            "pixels": "OpenCV: (0, 0) is the centre of the top-left pixel, u right, v down",
+            "units": "mm; T_a_b maps b coordinates to a (p_a = T_a_b @ p_b)",
             "config": setup.resolved(),
         },
         "categories": [CATEGORY],

@@ -1,9 +1,9 @@
 """Random scenes of the mixed line under the guidance camera, and their labels.
 
 A ``Synthesizer`` turns (seed, index) into one image and its labels. Everything an
-image depends on is drawn from ``np.random.default_rng([seed, index])`` and from
-texture pools drawn from the seed alone, so image i is the same whichever worker
-renders it and whether or not the run was interrupted.
+image depends on is drawn from ``np.random.default_rng([seed, 0, index])`` and from
+texture and shape pools drawn from ``[seed, 1, k]`` (the seed alone), so image i is the
+same whichever worker renders it and whether or not the run was interrupted.
 
 Frames: the world is the robot base (cell.md); the belt frame has x along travel and
 z up, its surface at z = 0; the unit's object frame is cell.md's.
@@ -85,8 +85,10 @@ def corner_labels(
     inside = front & camera.in_image(np.nan_to_num(uv, nan=-1e9))
     visibility[inside] = 2
     if depth_mm is not None:
+        h, w = depth_mm.shape
         for k in np.flatnonzero(inside):
-            col, row = np.rint(uv[k]).astype(int)
+            # The pixel holding the corner (u = w - 0.5 is still the last column's).
+            col, row = np.clip(np.floor(uv[k] + 0.5).astype(int), 0, [w - 1, h - 1])
             d = depth_mm[row, col]
             if 0 < d < z[k] - OCCLUSION_TOLERANCE_MM:
                 visibility[k] = 1
@@ -119,7 +121,7 @@ class TexturePool:
     """Textures drawn once from the dataset's seed, shared by every image and worker."""
 
     def __init__(self, seed: int, size: int = 6) -> None:
-        rng = np.random.default_rng([seed, 0x7E7])
+        rng = np.random.default_rng([seed, 1, 0])  # image streams are [seed, 0, index]
         self.belt = [textures.belt(rng) for _ in range(size)]
         self.floor = [textures.concrete(rng) for _ in range(size)]
         self.cardboard = [textures.cardboard(rng) for _ in range(size)]
@@ -149,7 +151,7 @@ class Synthesizer:
         self.textures = TexturePool(self.seed)
         # Shapes of the things around the unit, drawn once from the seed like the
         # textures: each image picks and places some (their buffers are uploaded once).
-        pool_rng = np.random.default_rng([self.seed, 0x3E5])
+        pool_rng = np.random.default_rng([self.seed, 1, 1])
         self._pool = {
             "carton": [meshes.carton(pool_rng) for _ in range(16)],
             "cable": [meshes.cable(pool_rng) for _ in range(8)],
@@ -196,7 +198,7 @@ class Synthesizer:
 
     def sample(self, index: int) -> Sample:
         """Draw scene ``index`` (no rendering)."""
-        rng = np.random.default_rng([self.seed, int(index)])
+        rng = np.random.default_rng([self.seed, 0, int(index)])
         cfg = self.config
         T_base_belt = self.cell.T_base_belt
         placed: list[Placed] = []
@@ -217,7 +219,7 @@ class Synthesizer:
         T_base_eth = self._camera_pose(rng)
         if rng.random() < cfg.scene.neighbour_probability:
             placed += self._neighbour(rng, T_base_eth, footprints)
-        placed += self._distractors(rng, footprints, product, T_base_object)
+        placed += self._distractors(rng, footprints, product, T_base_object, T_base_eth)
         placed += self._clutter(rng)
         lights, shadows = self._lights(rng)
         scene = SceneSpec(placed, lights, ambient=float(rng.uniform(*cfg.scene.ambient)))
@@ -349,7 +351,7 @@ class Synthesizer:
                 ]
         return []
 
-    def _distractors(self, rng, footprints, product, T_base_object) -> list[Placed]:
+    def _distractors(self, rng, footprints, product, T_base_object, T_base_eth) -> list[Placed]:
         cfg = self.config.scene
         T_base_belt = self.cell.T_base_belt
         out: list[Placed] = []
@@ -375,22 +377,27 @@ class Synthesizer:
                 continue
             out.append(Placed(part, se3.compose(T_base_belt, T), self._look(rng, part.kind, None)))
         if product is not None and rng.random() < cfg.occluder_probability:
-            out.append(self._occluder(rng, product, T_base_object))
+            out.append(self._occluder(rng, product, T_base_object, T_base_eth))
         return out
 
-    def _occluder(self, rng, product: Product, T_base_object: np.ndarray) -> Placed:
-        """A tool lying on the top plate over a corner, or a cable hanging above one."""
+    def _occluder(self, rng, product: Product, T_base_object, T_base_eth) -> Placed:
+        """A tool lying on the top plate over a corner, or a cable hanging across the
+        corner's line of sight, its lowest point 10-45 % of the way up to the camera."""
         corner = product.top_plate_corners_mm[rng.integers(4)]
-        shift = rng.uniform(-60, 60, 2)
         if rng.random() < 0.5:
             part = self._pick(rng, "tool")
+            shift = rng.uniform(-60, 60, 2)
             T = se3.make_T(se3.Rz(rng.uniform(0, 2 * np.pi)), [*(corner[:2] + shift), 3.0])
         else:
             part = self._pick(rng, "hanging")
-            height = rng.uniform(150, 700)
-            T = se3.make_T(
-                se3.Rz(rng.uniform(0, 2 * np.pi)), [*(corner[:2] + shift), height + 250.0]
-            )
+            T_object_base = se3.invert(T_base_object)
+            eye = se3.transform_points(T_object_base, T_base_eth[:3, 3][None])[0]
+            # The mesh's ends are at its origin, its lowest point a sag below: keep the
+            # ends at least 300 mm below the camera.
+            sag = -part.mesh.bounds[0, 2]
+            f_hi = (eye[2] - 300.0 - sag - corner[2]) / (eye[2] - corner[2])
+            low = corner + rng.uniform(0.1, np.clip(f_hi, 0.1, 0.45)) * (eye - corner)
+            T = se3.make_T(se3.Rz(rng.uniform(0, 2 * np.pi)), low + np.array([0.0, 0.0, sag]))
         return Placed(part, se3.compose(T_base_object, T), self._look(rng, part.kind, None))
 
     def _clutter(self, rng) -> list[Placed]:

@@ -1,6 +1,7 @@
 """Writing datasets: COCO layout, determinism across workers, resume, refusals."""
 
 import json
+import os
 
 import cv2
 import numpy as np
@@ -140,7 +141,9 @@ def test_refuses_to_mix_seeds_or_write_into_foreign_folders(reference, tmp_path)
     [
         ("scene:\n  lightz: [1, 2]\n", "scene.lightz"),
         ('scene:\n  lights: [1, "4"]\n', "scene.lights[1]"),
-        ("sensor:\n  gamma: [1.2, 0.8]\n", "sensor"),
+        ("sensor:\n  gamma: [1.2, 0.8]\n", "sensor.gamma"),
+        ("sensor:\n  gamma: [0, 1]\n", "sensor.gamma[0]"),
+        ("sensor:\n  vignetting: [0, 1.5]\n", "sensor.vignetting[1]"),
         ("unit:\n  products: [tiny-100]\n", "unit.products[0]"),
         ("camera:\n  scale: 0.3\n", "camera.scale"),
     ],
@@ -152,7 +155,7 @@ def test_bad_configs_name_the_key(tmp_path, text, key):
     )
     with pytest.raises(ConfigError) as err:
         generate(path, tmp_path / "ds", 1, seed=1, progress=False)
-    assert f": {key}" in str(err.value)
+    assert f": {key}: " in str(err.value)
     assert not (tmp_path / "ds").exists()
 
 
@@ -176,3 +179,78 @@ def test_cli_writes_a_preview_and_reports_errors_on_one_line(tmp_path, capsys):
     )
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "sensor.noise: unknown key" in err[0]
+
+
+def test_written_labels_sit_on_the_written_image(tmp_path, monkeypatch):
+    """Through the whole writer (pose error, tilt, lens, sensor, PNG, record): with every
+    part black but the unit's top face, no lights and a neutral sensor, the corners of
+    the white face in the written PNG lie within 0.5 px of the written keypoints."""
+    from synth_helpers import BLACK, WHITE, edge_corner
+
+    from data_synth.config import SynthSetup
+    from data_synth.render import Placed, SceneSpec
+    from data_synth.scene import Synthesizer
+    from data_synth.sensor import SensorParams
+
+    synth = Synthesizer(SynthSetup(), seed=8)
+    draw = synth.sample
+
+    def mask_only(index):
+        s = draw(index)
+        unit = [p for p in s.scene.placed if np.array_equal(p.T_world_part, s.T_base_object)]
+        s.scene = SceneSpec(
+            [
+                Placed(p.part, p.T_world_part, WHITE if p.part.name == "top" else BLACK)
+                for p in (unit if s.product is not None else [])
+            ],
+            lights=[],
+            ambient=1.0,
+        )
+        s.sensor = SensorParams(auto_exposure=False)
+        return s
+
+    monkeypatch.setattr(synth, "sample", mask_only)
+    (tmp_path / "images").mkdir()
+    checked = 0
+    for index in range(12):
+        record = dataset.make_record(synth, index, tmp_path)
+        if record["annotation"] is None:
+            continue
+        image = cv2.imread(str(tmp_path / record["image"]["file_name"]), cv2.IMREAD_GRAYSCALE)
+        kp = np.array(record["annotation"]["keypoints"]).reshape(4, 3)
+        T_base_object = np.array(record["image"]["camera"]["T_base_eth"]) @ np.array(
+            record["annotation"]["T_eth_object"]
+        )
+        np.testing.assert_allclose(T_base_object, synth.sample(index).T_base_object, atol=1e-6)
+        for c in np.flatnonzero(kp[:, 2] == 2):
+            measured, used = edge_corner(
+                image / 255.0, kp[c, :2], [kp[c - 1, :2], kp[(c + 1) % 4, :2]]
+            )
+            assert used >= 30
+            assert np.linalg.norm(measured - kp[c, :2]) < 0.5, (index, c)
+            checked += 1
+    assert checked >= 30
+
+
+def test_refuses_a_smaller_n_a_negative_seed_and_a_second_writer(reference, tmp_path):
+    out, _ = reference
+    with pytest.raises(SynthError, match=f"holds {N} images"):
+        generate(CONFIG, out, N - 1, seed=21, progress=False)
+    with pytest.raises(SynthError, match="--seed"):
+        generate(CONFIG, tmp_path / "neg", 1, seed=-1, progress=False)
+    busy = tmp_path / "busy"
+    (busy / ".synth").mkdir(parents=True)
+    (busy / ".synth" / "lock").write_text(str(os.getpid()))  # a live writer: this process
+    with pytest.raises(SynthError, match="another synth run"):
+        generate(CONFIG, busy, 1, seed=1, progress=False)
+    (busy / ".synth" / "lock").write_text("999999999")  # a writer that died
+    assert generate(CONFIG, busy, 1, seed=1, progress=False)["rendered"] == 1
+    assert not (busy / ".synth" / "lock").exists()
+
+
+def test_a_run_that_wrote_no_image_yet_may_be_restarted_with_another_seed(tmp_path):
+    out = tmp_path / "ds"
+    (out / ".synth" / "records").mkdir(parents=True)
+    (out / ".synth" / "manifest.json").write_text('{"format": 1, "seed": 9, "fingerprint": "x"}')
+    assert generate(CONFIG, out, 1, seed=2, progress=False)["rendered"] == 1
+    assert json.loads((out / ".synth" / "manifest.json").read_text())["seed"] == 2

@@ -140,3 +140,30 @@ def test_view_from_the_inspection_camera_at_the_label_target(tmp_path, cell):
     cx, cy = np.rint(eih.K[:2, 2]).astype(int)
     assert view.depth_mm[cy, cx] == pytest.approx(268.8, abs=0.5)
     assert view.colour.shape == (eih.height_px, eih.width_px, 3)
+
+
+def test_hanging_cables_cross_a_corner_sight_line_below_the_camera(tmp_path):
+    synth = Synthesizer(
+        _setup(
+            tmp_path,
+            unit={"empty_fraction": 0.0},
+            scene={"distractors": [0, 0], "occluder_probability": 1.0},
+        ),
+        2,
+    )
+    hanging = 0
+    for i in range(40):
+        s = synth.sample(i)
+        T_eth_base = se3.invert(s.T_base_eth)
+        for p in s.scene.placed:
+            if p.part.name == "cable":
+                hanging += 1
+                xyz = se3.transform_points(
+                    se3.compose(T_eth_base, p.T_world_part), p.part.mesh.vertices
+                )
+                assert xyz[:, 2].min() > 250.0  # well in front of the lens
+                # Its lowest point is over the unit's top plate, seen from the camera.
+                low = xyz[np.argmax(xyz[:, 2])]
+                uv = synth.camera.project(low[None])[0]
+                assert synth.camera.in_image(uv[None])[0]
+    assert hanging >= 10
