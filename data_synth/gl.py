@@ -15,11 +15,19 @@ pyrender also believes OSMesa has no framebuffer objects and then draws straight
 OSMesa's buffer, without multisampling: every edge pixel all or nothing. llvmpipe has
 them (OpenGL 4.5), so ``import_pyrender`` lets pyrender use its 4x multisampled
 framebuffer: antialiased edges at little cost.
+
+Shadows: pyrender's fragment shader filters each directional shadow with 3 x 3
+bilinear comparisons (36 shadow-map reads per pixel per light), which on a software
+renderer costs more than the rest of the frame. ``import_pyrender`` has it use one
+bilinear comparison (4 reads); the shadow's edge is a texel wide instead of three.
 """
 
 from __future__ import annotations
 
+import hashlib
 import os
+import tempfile
+from pathlib import Path
 from types import ModuleType
 
 import numpy as np
@@ -38,7 +46,7 @@ def import_pyrender() -> ModuleType:
             f"pyrender cannot be imported ({exc}); run scripts/setup.sh, which installs "
             "libosmesa6, pyrender and PyOpenGL 3.1.10"
         ) from exc
-    _fix_program_cache(pyrender.shader_program.ShaderProgramCache)
+    _fix_program_cache(pyrender.shader_program.ShaderProgramCache, _cheap_shadow_shader(pyrender))
     if os.environ["PYOPENGL_PLATFORM"] == "osmesa":
         from pyrender.platforms import osmesa
 
@@ -46,8 +54,39 @@ def import_pyrender() -> ModuleType:
     return pyrender
 
 
-def _fix_program_cache(cache_class: type) -> None:
-    """Make ShaderProgramCache.get_program hit for the same shaders and defines."""
+_PCF_LOOP = """    float result = 0.0;
+    for(int x=-1; x<=1; x++){
+        for(int y=-1; y<=1; y++){
+            vec2 off = vec2(x,y)/size;
+            result += texture2DShadowLerp(depths, size, uv+off, compare);
+        }
+    }
+    return result/9.0;"""
+
+
+def _cheap_shadow_shader(pyrender: ModuleType) -> str | None:
+    """Path of pyrender's mesh.frag with one bilinear shadow comparison instead of 3 x 3,
+    written once to the temp folder; None (keep pyrender's) if its shader is not the one
+    this was written for."""
+    source = (Path(pyrender.__file__).parent / "shaders" / "mesh.frag").read_text()
+    if _PCF_LOOP not in source:
+        return None
+    patched = source.replace(
+        _PCF_LOOP, "    return texture2DShadowLerp(depths, size, uv, compare);"
+    )
+    digest = hashlib.sha256(patched.encode()).hexdigest()[:12]
+    path = Path(tempfile.gettempdir()) / f"mixline-shaders-{digest}" / "mesh.frag"
+    if not path.exists():
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_name(f"mesh.frag.tmp-{os.getpid()}")
+        tmp.write_text(patched)
+        os.replace(tmp, path)
+    return str(path)
+
+
+def _fix_program_cache(cache_class: type, mesh_frag: str | None) -> None:
+    """Make ShaderProgramCache.get_program hit for the same shaders and defines, and
+    take mesh.frag from ``mesh_frag`` when given (an absolute path wins os.path.join)."""
     if getattr(cache_class, "_mixline_fixed", False):
         return
     get_program, clear = cache_class.get_program, cache_class.clear
@@ -55,6 +94,8 @@ def _fix_program_cache(cache_class: type) -> None:
     def cached_get_program(
         self, vertex_shader, fragment_shader, geometry_shader=None, defines=None
     ):
+        if mesh_frag and fragment_shader == "mesh.frag":
+            fragment_shader = mesh_frag
         key = (
             vertex_shader,
             fragment_shader,

@@ -177,7 +177,9 @@ class Synthesizer:
             ),
             Part(
                 "floor",
-                meshes.box([-8000, -8000, FLOOR_Z_MM - 20], [8000, 8000, FLOOR_Z_MM]),
+                # As much floor as the camera sees (about +-2.2 x 1.7 m at floor level):
+                # a directional light's shadow map spans the whole scene.
+                meshes.box([-3500, -3000, FLOOR_Z_MM - 20], [3500, 3000, FLOOR_Z_MM]),
                 "floor",
             ),
         ]
