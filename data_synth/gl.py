@@ -19,7 +19,10 @@ framebuffer: antialiased edges at little cost.
 Shadows: pyrender's fragment shader filters each directional shadow with 3 x 3
 bilinear comparisons (36 shadow-map reads per pixel per light), which on a software
 renderer costs more than the rest of the frame. ``import_pyrender`` has it use one
-bilinear comparison (4 reads); the shadow's edge is a texel wide instead of three.
+bilinear comparison (4 reads); the shadow's edge is a texel wide instead of three. Its
+shadow maps are 2048 x 2048 px, drawn for every frame: SHADOW_MAP_PX makes them 1024
+(pyrender reads the size from one constant in two modules, for the texture and for the
+viewport that draws it: both must change together).
 """
 
 from __future__ import annotations
@@ -31,6 +34,9 @@ from pathlib import Path
 from types import ModuleType
 
 import numpy as np
+
+#: Side of the directional lights' shadow maps, px (pyrender's default: 2048).
+SHADOW_MAP_PX = 1024
 
 
 def import_pyrender() -> ModuleType:
@@ -47,6 +53,7 @@ def import_pyrender() -> ModuleType:
             "libosmesa6, pyrender and PyOpenGL 3.1.10"
         ) from exc
     _fix_program_cache(pyrender.shader_program.ShaderProgramCache, _cheap_shadow_shader(pyrender))
+    pyrender.light.SHADOW_TEX_SZ = pyrender.renderer.SHADOW_TEX_SZ = SHADOW_MAP_PX
     if os.environ["PYOPENGL_PLATFORM"] == "osmesa":
         from pyrender.platforms import osmesa
 

@@ -28,7 +28,6 @@ from mixline.camera import Camera
 #: OpenCV camera frame -> OpenGL camera frame (x kept, y and z turned round).
 GL_FROM_CV = np.diag([1.0, -1.0, -1.0, 1.0])
 Z_NEAR_MM, Z_FAR_MM = 50.0, 20000.0
-SHADOW_MAP_PX = 1024
 
 
 def gl_camera_pose(T_world_cam: np.ndarray) -> np.ndarray:
@@ -279,9 +278,6 @@ class Renderer:
         rgb = list(light.rgb)
         if light.kind == "directional":
             gl_light = pyr.DirectionalLight(color=rgb, intensity=3.0 * light.intensity)
-            # pyrender's default shadow map is 2048 x 2048; 1024 still gives a few mm per
-            # texel over the cell.
-            gl_light._generate_shadow_texture(size=SHADOW_MAP_PX)
         else:
             distance = np.linalg.norm(np.asarray(light.target_mm, float) - position)
             # pyrender's point and spot lights fall off as 1 / d^2 (d in mm).

@@ -196,3 +196,33 @@ def _sticker_look():
     from data_synth.textures import sticker
 
     return Look((1.0, 1.0, 1.0), texture=sticker())
+
+
+def test_directional_light_casts_a_shadow_with_the_cheaper_filter(renderer):
+    """A 200 mm cube 300 to 500 mm over a floor, the light coming down at 1 in 2 from -x:
+    its shadow falls on x = 150 .. 350 mm. With shadows that floor is dark, without them
+    as bright as the rest. (data_synth.gl swaps pyrender's 3 x 3 shadow filter for one
+    bilinear comparison and shrinks its shadow maps: both must still give shadows.)"""
+    import pyrender
+
+    from data_synth.gl import _cheap_shadow_shader
+    from data_synth.render import Light, Look
+
+    assert _cheap_shadow_shader(pyrender) is not None
+    grey = Look((0.8, 0.8, 0.8), roughness=1.0)
+    floor = Placed(
+        Part("floor", box([-1000, -1000, -10], [1000, 1000, 0]), "floor"), np.eye(4), grey
+    )
+    cube = Placed(Part("cube", box([-100, -100, 300], [100, 100, 500]), "dark"), np.eye(4), grey)
+    sun = Light("directional", np.array([-1500.0, 0.0, 3000.0]), np.zeros(3), (1.0, 1.0, 1.0), 1.0)
+    scene = SceneSpec([floor, cube], [sun], ambient=0.05)
+    cam = Camera(160, 120, np.array([[150.0, 0, 79.5], [0, 150.0, 59.5], [0, 0, 1]]), np.zeros(5))
+    # Looking down from 2 m, from the side the shadow falls on.
+    T_world_cam = se3.make_T(se3.Rx(np.pi) @ se3.Ry(-0.35), [700.0, 0.0, 2000.0])
+    eye_view = se3.invert(T_world_cam)
+    under = se3.transform_points(eye_view, np.array([[250.0, 0.0, 0.0], [-500.0, 0.0, 0.0]]))
+    (u0, v0), (u1, v1) = np.rint(cam.project(under)).astype(int)
+    lit = renderer.render(scene, cam, T_world_cam).colour.mean(axis=2)
+    shaded = renderer.render(scene, cam, T_world_cam, shadows=True).colour.mean(axis=2)
+    assert shaded[v1, u1] == pytest.approx(lit[v1, u1], abs=0.02)  # open floor: unchanged
+    assert shaded[v0, u0] < 0.5 * lit[v0, u0]  # under the cube: in its shadow
