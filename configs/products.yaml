@@ -18,7 +18,14 @@ products:
     width_mm: 700
     depth_mm: 285
     height_mm: 530
-    top_plate: {lip_mm: 15, edge_radius_mm: 3}
+    top_plate:
+      lip_mm: 15
+      edge_radius_mm: 3
+      marks:  # what tells front from back from above
+        - {kind: logo, centre_mm: [112, 57], size_mm: [140, 45]}
+        - {kind: label, centre_mm: [560, 200], size_mm: [110, 70]}
+        - {kind: screw, centre_mm: [25, 265], size_mm: [12, 12]}
+        - {kind: screw, centre_mm: [675, 265], size_mm: [12, 12]}
     material: {rgb_min: [0.80, 0.80, 0.78], rgb_max: [0.93, 0.93, 0.91], roughness: [0.35, 0.7], metallic: [0.0, 0.15]}
     fan_grilles:
       - {face: front, centre_mm: [250, -265], diameter_mm: 400}
@@ -54,7 +61,14 @@ products:
     width_mm: 780
     depth_mm: 300
     height_mm: 570
-    top_plate: {lip_mm: 15, edge_radius_mm: 3}
+    top_plate:
+      lip_mm: 15
+      edge_radius_mm: 3
+      marks:  # what tells front from back from above
+        - {kind: logo, centre_mm: [125, 60], size_mm: [156, 45]}
+        - {kind: label, centre_mm: [624, 210], size_mm: [110, 70]}
+        - {kind: screw, centre_mm: [25, 280], size_mm: [12, 12]}
+        - {kind: screw, centre_mm: [755, 280], size_mm: [12, 12]}
     material: {rgb_min: [0.80, 0.80, 0.78], rgb_max: [0.93, 0.93, 0.91], roughness: [0.35, 0.7], metallic: [0.0, 0.15]}
     fan_grilles:
       - {face: front, centre_mm: [285, -290], diameter_mm: 440}
@@ -80,7 +94,14 @@ products:
     width_mm: 860
     depth_mm: 330
     height_mm: 640
-    top_plate: {lip_mm: 18, edge_radius_mm: 4}
+    top_plate:
+      lip_mm: 18
+      edge_radius_mm: 4
+      marks:  # what tells front from back from above
+        - {kind: logo, centre_mm: [138, 66], size_mm: [172, 45]}
+        - {kind: label, centre_mm: [688, 231], size_mm: [110, 70]}
+        - {kind: screw, centre_mm: [25, 310], size_mm: [12, 12]}
+        - {kind: screw, centre_mm: [835, 310], size_mm: [12, 12]}
     material: {rgb_min: [0.84, 0.83, 0.78], rgb_max: [0.95, 0.94, 0.90], roughness: [0.3, 0.65], metallic: [0.0, 0.1]}
     fan_grilles:
       - {face: front, centre_mm: [320, -330], diameter_mm: 480}
@@ -106,7 +127,14 @@ products:
     width_mm: 955
     depth_mm: 396
     height_mm: 700
-    top_plate: {lip_mm: 20, edge_radius_mm: 4}
+    top_plate:
+      lip_mm: 20
+      edge_radius_mm: 4
+      marks:  # what tells front from back from above
+        - {kind: logo, centre_mm: [153, 79], size_mm: [191, 45]}
+        - {kind: label, centre_mm: [764, 277], size_mm: [110, 70]}
+        - {kind: screw, centre_mm: [25, 376], size_mm: [12, 12]}
+        - {kind: screw, centre_mm: [930, 376], size_mm: [12, 12]}
     material: {rgb_min: [0.86, 0.84, 0.76], rgb_max: [0.96, 0.94, 0.88], roughness: [0.3, 0.6], metallic: [0.0, 0.1]}
     fan_grilles:
       - {face: front, centre_mm: [350, -360], diameter_mm: 520, blades: 4}

@@ -26,7 +26,7 @@ class Part:
 
     name: what it is ("top", "body", "fan_grilles[0].blade", ...).
     mesh: its triangles in the owner's frame (object frame for a product), mm.
-    kind: which material it takes: "paint", "top", "dark", "plastic", "grille",
+    kind: which material it takes: "paint", "top", "top_face", "dark", "plastic", "grille",
         "label", "sticker", "metal", "cardboard", "rubber", "belt", "floor", "rail".
     uv: (V, 2) texture coordinates per vertex for textured kinds, or None: the renderer
         then projects textures onto the mesh's faces at texture_mm per repeat.
@@ -136,8 +136,9 @@ def product_parts(product: Product) -> list[Part]:
     lip = max(product.top_plate.lip_mm, 1.0)
     r = min(product.top_plate.edge_radius_mm, lip / 2)
     base_h = min(50.0, H / 8)
+    top, top_uv = quad(W, D)  # textured with the plate's marks (textures.top_face)
     parts = [
-        Part("top", quad(W, D)[0].apply_translation([W / 2, D / 2, 0.0]), "top"),
+        Part("top", top.apply_translation([W / 2, D / 2, 0.0]), "top_face", top_uv),
         Part("top_plate", _without_top_face(rounded_slab([0, 0, -lip], [W, D, 0], r)), "top"),
         Part("body", box([0, 0, -H + base_h], [W, D, -lip / 2]), "paint"),
         Part("base", box([-8, 10, -H], [W + 8, D - 10, -H + base_h]), "dark"),

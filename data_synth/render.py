@@ -259,7 +259,10 @@ class Renderer:
             key = id(look.texture)
             cached = self._textures.get(key)
             if cached is None or cached[0] is not look.texture:
-                cached = (look.texture, pyr.Texture(source=look.texture, source_channels="RGB"))
+                # RGBA: OpenGL reads RGB rows in 4-byte steps, so an RGB image whose
+                # width is not a multiple of 4 would be read skewed (and past its end).
+                rgba = np.dstack([look.texture, np.full(look.texture.shape[:2], 255, np.uint8)])
+                cached = (look.texture, pyr.Texture(source=rgba, source_channels="RGBA"))
                 self._textures[key] = cached
                 _trim(self._textures)
             self._textures.move_to_end(key)

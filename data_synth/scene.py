@@ -11,7 +11,7 @@ z up, its surface at z = 0; the unit's object frame is cell.md's.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -149,6 +149,10 @@ class Synthesizer:
             for p in self.all_products
         }
         self.textures = TexturePool(self.seed)
+        self._top_faces = {
+            p.name: textures.top_face(p.width_mm, p.depth_mm, p.top_plate.marks)
+            for p in self.all_products
+        }
         # Shapes of the things around the unit, drawn once from the seed like the
         # textures: each image picks and places some (their buffers are uploaded once).
         pool_rng = np.random.default_rng([self.seed, 1, 1])
@@ -213,9 +217,7 @@ class Synthesizer:
             product = self.products[rng.integers(len(self.products))]
             T_belt_object = self._place_unit(rng, product)
             T_base_object = se3.compose(T_base_belt, T_belt_object)
-            paint = self._paint(rng, product)
-            for part in self._parts[product.name]:
-                placed.append(Placed(part, T_base_object, self._look(rng, part.kind, paint)))
+            placed += self._unit(rng, product, T_base_object)
             footprints.append(_footprint(product, T_belt_object))
 
         T_base_eth = self._camera_pose(rng)
@@ -268,6 +270,17 @@ class Synthesizer:
         shift = err.translation_mm * rng.standard_normal(3)
         return se3.compose(self.cell.T_base_eth, se3.make_T(se3.R_from_axis_angle(rotvec), shift))
 
+    def _unit(self, rng, product: Product, T_base_object: np.ndarray) -> list[Placed]:
+        """The parts of one unit at T_base_object, in one paint drawn from its ranges."""
+        paint = self._paint(rng, product)
+        out = []
+        for part in self._parts[product.name]:
+            look = self._look(rng, part.kind, paint)
+            if part.kind == "top_face":
+                look = replace(look, texture=self._top_faces[product.name])
+            out.append(Placed(part, T_base_object, look))
+        return out
+
     def _paint(self, rng: np.random.Generator, product: Product) -> Look:
         m = product.material
         lo, hi = np.array(m.rgb_min), np.array(m.rgb_max)
@@ -281,7 +294,7 @@ class Synthesizer:
             g = rng.uniform(lo, hi)
             return tuple(float(c) for c in np.clip(g * (1 + 0.05 * rng.standard_normal(3)), 0, 1))
 
-        if kind in ("paint", "top"):
+        if kind in ("paint", "top", "top_face"):
             shade = 1.0 if kind == "paint" else rng.uniform(0.96, 1.04)
             rgb = tuple(float(c) for c in np.clip(np.array(paint.rgb) * shade, 0, 1))
             return Look(rgb, paint.roughness, paint.metallic)
@@ -346,11 +359,7 @@ class Synthesizer:
             outside = ~self.camera.in_image(self.camera.project(xyz), margin_px=-3.0)
             fp = _footprint(product, T_belt_object)
             if np.all(outside) and not any(rectangles_overlap(fp, f) for f in footprints):
-                paint = self._paint(rng, product)
-                return [
-                    Placed(p, T_base_object, self._look(rng, p.kind, paint))
-                    for p in self._parts[product.name]
-                ]
+                return self._unit(rng, product, T_base_object)
         return []
 
     def _distractors(self, rng, footprints, product, T_base_object, T_base_eth) -> list[Placed]:

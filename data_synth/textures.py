@@ -113,3 +113,38 @@ def sticker(size_px: int = 400, radius_frac: float = 15.0 / 40.0) -> np.ndarray:
     cv2.arrowedLine(out, (c, c), (c + tip, c), (200, 20, 20), thick, cv2.LINE_AA, tipLength=0.08)
     cv2.arrowedLine(out, (c, c), (c, c + tip), (20, 160, 20), thick, cv2.LINE_AA, tipLength=0.08)
     return out
+
+
+def top_face(width_mm: float, depth_mm: float, marks, px_per_mm: float = 0.5) -> np.ndarray:
+    """The top face's print: white (the paint shows through) with its marks drawn
+    (mixline.config.TopMark). Row 0 is the back edge (y = depth), column 0 the left
+    (x = 0), as meshes.quad maps it."""
+    w, h = round(width_mm * px_per_mm), round(depth_mm * px_per_mm)
+    out = np.full((h, w, 3), 255, np.uint8)
+    for mark in marks:
+        (x, y), (mw, md) = mark.centre_mm, mark.size_mm
+        c = (round(x * px_per_mm), round((depth_mm - y) * px_per_mm))
+        half = (max(1, round(mw * px_per_mm / 2)), max(1, round(md * px_per_mm / 2)))
+        p0, p1 = (c[0] - half[0], c[1] - half[1]), (c[0] + half[0], c[1] + half[1])
+        if mark.kind == "screw":
+            cv2.circle(out, c, half[0], (60, 60, 60), -1, cv2.LINE_AA)
+        elif mark.kind == "logo":
+            cv2.rectangle(out, p0, p1, (40, 40, 45), -1)
+            scale = 0.9 * (2 * half[1]) / 30.0
+            cv2.putText(
+                out,
+                "MIX",
+                (p0[0] + 3, p1[1] - 3),
+                0,
+                scale,
+                (230, 230, 230),
+                max(1, round(scale * 2)),
+                cv2.LINE_AA,
+            )
+        else:  # label
+            cv2.rectangle(out, p0, p1, (250, 250, 250), -1)
+            cv2.rectangle(out, p0, p1, (30, 30, 30), 1)
+            for k in range(1, 4):
+                yy = p0[1] + k * (p1[1] - p0[1]) // 4
+                cv2.line(out, (p0[0] + 3, yy), (p1[0] - 3 - 6 * k, yy), (40, 40, 40), 1)
+    return out

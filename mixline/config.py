@@ -234,11 +234,25 @@ class Material(Strict):
         return self
 
 
+class TopMark(Strict):
+    """Something printed or fixed on the top face, seen by the guidance camera: what tells
+    the front of a unit from its back from above (the plate itself is symmetric).
+
+    kind: "logo" (a dark badge with lettering), "label" (a white printed label) or
+    "screw". centre_mm: (x, y) on the top face, object frame. size_mm: (along x, along y).
+    """
+
+    kind: Literal["logo", "label", "screw"]
+    centre_mm: Vec2
+    size_mm: Annotated[list[Positive], Len(2, 2)]
+
+
 class TopPlate(Strict):
-    """Sheet-metal top plate: the lip folded down around it and its edge radius."""
+    """Sheet-metal top plate: the lip folded down around it, its edge radius and its marks."""
 
     lip_mm: Annotated[float, Field(ge=0)]
     edge_radius_mm: Annotated[float, Field(ge=0)]
+    marks: list[TopMark] = []
 
 
 class FaceFeature(Strict):
@@ -333,6 +347,14 @@ class Product(Strict):
                 raise ValueError(
                     f"{what} at {feat.centre_mm} mm does not fit on the {feat.face} face "
                     f"(u in [{u0:g}, {u1:g}], v in [{v0:g}, {v1:g}] mm)"
+                )
+        W, D = self.width_mm, self.depth_mm
+        for i, mark in enumerate(self.top_plate.marks):
+            (x, y), (w, d) = mark.centre_mm, mark.size_mm
+            if not (w / 2 <= x <= W - w / 2 and d / 2 <= y <= D - d / 2):
+                raise ValueError(
+                    f"top_plate.marks[{i}] at {mark.centre_mm} mm does not fit on the "
+                    f"{W:g} x {D:g} mm top face"
                 )
         names = self.target_names
         dupes = sorted({n for n in names if names.count(n) > 1})

@@ -226,3 +226,26 @@ def test_directional_light_casts_a_shadow_with_the_cheaper_filter(renderer):
     shaded = renderer.render(scene, cam, T_world_cam, shadows=True).colour.mean(axis=2)
     assert shaded[v1, u1] == pytest.approx(lit[v1, u1], abs=0.02)  # open floor: unchanged
     assert shaded[v0, u0] < 0.5 * lit[v0, u0]  # under the cube: in its shadow
+
+
+def test_textures_of_any_width_are_drawn_unskewed(renderer):
+    """A 101 x 37 px texture (rows not a multiple of 4 bytes in RGB), black on its left
+    half and white on its right, on a quad filling the view: the image is black on the
+    left and white on the right on every row, the same on every render."""
+    from data_synth.render import Look
+
+    tex = np.zeros((37, 101, 3), np.uint8)
+    tex[:, 51:] = 255
+    mesh, uv = quad(400.0, 300.0)
+    part = Part("card", mesh, "label", uv)
+    T_world_card = se3.make_T(se3.Rx(np.pi), [0.0, 0.0, 1000.0])  # faces a camera at 0
+    scene = SceneSpec(
+        [Placed(part, T_world_card, Look((1.0, 1.0, 1.0), texture=tex))], [], ambient=1.0
+    )
+    cam = Camera(80, 60, np.array([[150.0, 0, 39.5], [0, 150.0, 29.5], [0, 0, 1]]), np.zeros(5))
+    a = renderer.render(scene, cam, np.eye(4), flat=True).colour[..., 0]
+    b = renderer.render(scene, cam, np.eye(4), flat=True).colour[..., 0]
+    np.testing.assert_array_equal(a, b)
+    # 400 x 300 mm at 1 m: u = 39.5 +- 30 px, v = 29.5 +- 22.5 px; the halves meet at
+    # u = 39.5. Inside the card, away from its edges:
+    assert np.all(a[10:50, 13:35] < 0.05) and np.all(a[10:50, 44:66] > 0.95)
