@@ -5,11 +5,13 @@ PYOPENGL_PLATFORM is ``osmesa``, which must be set before OpenGL is first import
 pyrender 0.1.45 still uses ``np.infty``, gone in NumPy 2: whatever computes scene
 bounds (shadows among them) fails unless the alias is restored first.
 
-pyrender caches compiled shader programs under a key that holds the current OpenGL
-context; under OSMesa that is a new ctypes pointer object on every call, so the cache
-never hits: every primitive of every frame compiles its shaders again (about half the
-time of a frame) and the programs leak. ``import_pyrender`` keys the cache on the
-shader files and defines alone (each renderer has a cache, and a context, of its own).
+PyOpenGL keeps per-context data (and pyrender its shader cache) in dicts keyed by the
+current context; under OSMesa that is a new ctypes pointer object on every call, with
+the same hash but never equal to the last. So pyrender's cache never hit (every
+primitive of every frame compiled its shaders again: half the time of a frame) and
+PyOpenGL's dict grew by one entry per call, all in one hash bucket: each frame slower
+than the one before (4x slower after 1,500 images). ``import_pyrender`` makes the
+context key its address, and keys pyrender's cache on shader files and defines.
 
 pyrender also believes OSMesa has no framebuffer objects and then draws straight into
 OSMesa's buffer, without multisampling: every edge pixel all or nothing. llvmpipe has
@@ -52,6 +54,7 @@ def import_pyrender() -> ModuleType:
             f"pyrender cannot be imported ({exc}); run scripts/setup.sh, which installs "
             "libosmesa6, pyrender and PyOpenGL 3.1.10"
         ) from exc
+    _stable_context_key()
     _fix_program_cache(pyrender.shader_program.ShaderProgramCache, _cheap_shadow_shader(pyrender))
     pyrender.light.SHADOW_TEX_SZ = pyrender.renderer.SHADOW_TEX_SZ = SHADOW_MAP_PX
     if os.environ["PYOPENGL_PLATFORM"] == "osmesa":
@@ -69,6 +72,26 @@ _PCF_LOOP = """    float result = 0.0;
         }
     }
     return result/9.0;"""
+
+
+def _stable_context_key() -> None:
+    """OpenGL.contextdata.getContext returns the context's address, not a fresh pointer."""
+    import ctypes
+
+    from OpenGL import contextdata
+
+    if getattr(contextdata.getContext, "_mixline", False):
+        return
+    get_context = contextdata.getContext
+
+    def stable_get_context(context=None):
+        context = get_context(context)
+        if isinstance(context, ctypes._Pointer):
+            return ctypes.cast(context, ctypes.c_void_p).value
+        return context
+
+    stable_get_context._mixline = True
+    contextdata.getContext = stable_get_context
 
 
 def _cheap_shadow_shader(pyrender: ModuleType) -> str | None:

@@ -6,6 +6,7 @@
     mixline identify --light-screen W,H
     mixline targets --product NAME --object-pose-json FILE
     mixline synth --out DIR --n N --seed S [--config FILE] [--workers K] [--preview]
+    mixline eval --data DIR [--model PATH] [--json OUT] [--gallery PNG]
 
 Results go to stdout as JSON (``cycle`` prints a table unless ``--json``). Bad input
 gives one line on stderr and exit code 2. Lengths in mm, angles in degrees; RPY is the
@@ -31,6 +32,8 @@ from mixline.identify import check_distinguishable, identify
 from mixline.yamlio import ConfigError
 
 EXIT_BAD_INPUT = 2
+#: The trained reference corner network (train/train.py on configs/train.yaml).
+REFERENCE_MODEL = Path(__file__).resolve().parent.parent / "models" / "reference" / "model.pt"
 
 
 class UsageError(ValueError):
@@ -298,7 +301,45 @@ def build_parser() -> argparse.ArgumentParser:
     synth.add_argument(
         "--preview", action="store_true", help="also write DIR/preview.png, labels drawn"
     )
+    ev = sub.add_parser("eval", help="accuracy and speed of a corner network on a dataset")
+    ev.add_argument("--model", type=Path, default=REFERENCE_MODEL, help="checkpoint (.pt)")
+    ev.add_argument("--data", type=Path, required=True, metavar="DIR", help="COCO keypoints")
+    ev.add_argument("--json", type=Path, metavar="OUT", help="also write the results here")
+    ev.add_argument("--gallery", type=Path, metavar="PNG", help="the worst images, drawn")
+    ev.add_argument("--limit", type=int, help="only the first N images")
     return parser
+
+
+def cmd_eval(args: argparse.Namespace) -> dict:
+    import torch
+
+    from train.data import CocoCorners, DataError
+    from train.evaluate import draw_gallery, evaluate, load_runner
+
+    try:
+        runner = load_runner(args.model)
+        dataset = CocoCorners(args.data)
+    except DataError as exc:
+        raise UsageError(str(exc)) from None
+    torch.set_num_threads(os.cpu_count() or 1)
+    result = evaluate(runner, dataset, limit=args.limit)
+    if args.gallery:
+        draw_gallery(dataset, result, args.gallery)
+    keys = [
+        "n_images",
+        "pckm",
+        "ap",
+        "per_corner_pck",
+        "mean_error_px",
+        "median_error_px",
+        "miss_rate",
+        "false_positive_rate",
+        "ms_per_image",
+    ]
+    out = {"model": str(args.model), "data": str(args.data), **{k: result[k] for k in keys}}
+    if args.json:
+        args.json.write_text(_dumps(out) + "\n")
+    return out
 
 
 def cmd_synth(args: argparse.Namespace) -> dict:
@@ -348,6 +389,9 @@ def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     args = build_parser().parse_args(_join_list_values(argv))
     try:
+        if args.command == "eval":
+            print(_dumps(cmd_eval(args)))
+            return 0
         if args.command == "synth":
             from data_synth.dataset import SynthError
 

@@ -249,3 +249,16 @@ def test_textures_of_any_width_are_drawn_unskewed(renderer):
     # 400 x 300 mm at 1 m: u = 39.5 +- 30 px, v = 29.5 +- 22.5 px; the halves meet at
     # u = 39.5. Inside the card, away from its edges:
     assert np.all(a[10:50, 13:35] < 0.05) and np.all(a[10:50, 44:66] > 0.95)
+
+
+def test_opengl_context_key_is_stable(renderer, guidance, cell, catalogue):
+    """PyOpenGL's per-context storage must find its entry again (under OSMesa the raw
+    context is a new pointer object on every call): one entry, however many frames."""
+    from OpenGL import contextdata
+
+    product = catalogue.get("compact-700")
+    scene = top_face_mask_scene(product, unit_pose(cell, product, [0.0, 0.0], 10.0))
+    for _ in range(3):
+        renderer.render(scene, guidance, cell.T_base_eth, flat=True)
+    assert contextdata.getContext() == contextdata.getContext()
+    assert len(contextdata.storedPointers) <= 2

@@ -1,0 +1,83 @@
+"""Corner peaks from heatmaps: the one decoding that evaluation and inference share.
+
+Per heatmap: 3x3 non-maximum suppression, the highest surviving peak, kept as a corner
+if its score exceeds the threshold (0.8, the paper's), then refined below the cell:
+with the stride-4 network's offsets, or (without them) by fitting a parabola to the
+log of the 3x3 neighbourhood along each axis (exact for a Gaussian peak).
+
+Pixels follow OpenCV (the centre of the top-left pixel is (0, 0)); a cell (i, j) at
+stride s has its centre at pixel ((j + 0.5) s - 0.5, (i + 0.5) s - 0.5).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+THRESHOLD = 0.8
+
+
+@dataclass(frozen=True)
+class Peaks:
+    """uv_px (B, 4, 2) corner positions in input pixels, score (B, 4) peak heights,
+    found (B, 4) score > threshold. Corners in cell.md's order TL, TR, BR, BL."""
+
+    uv_px: np.ndarray
+    score: np.ndarray
+    found: np.ndarray
+
+
+def nms3x3(heatmap: np.ndarray) -> np.ndarray:
+    """(h, w) -> the same with every value that is not a 3x3 local maximum set to 0."""
+    heatmap = np.asarray(heatmap, np.float32)
+    peak = cv2.dilate(
+        heatmap, np.ones((3, 3), np.uint8), borderType=cv2.BORDER_CONSTANT, borderValue=0.0
+    )
+    return np.where(heatmap >= peak, heatmap, 0.0)
+
+
+def _parabola(left: float, centre: float, right: float) -> float:
+    """Sub-cell shift of the peak of a Gaussian through three samples (log domain)."""
+    lo = np.log(np.clip([left, centre, right], 1e-6, None))
+    denom = lo[0] - 2 * lo[1] + lo[2]
+    if denom >= 0:  # not a peak (flat or a valley): stay on the cell
+        return 0.0
+    return float(np.clip(0.5 * (lo[0] - lo[2]) / denom, -0.5, 0.5))
+
+
+def decode(
+    heatmaps: np.ndarray,
+    offsets: np.ndarray | None,
+    stride: int,
+    threshold: float = THRESHOLD,
+) -> Peaks:
+    """heatmaps (B, 4, h, w) in (0, 1); offsets (B, 8, h, w) (x, y per corner, cells) or
+    None -> Peaks (module docstring)."""
+    heatmaps = np.asarray(heatmaps, np.float32)
+    if heatmaps.ndim != 4:
+        raise ValueError(f"heatmaps must be (B, C, h, w), got {heatmaps.shape}")
+    B, C, h, w = heatmaps.shape
+    uv = np.zeros((B, C, 2))
+    score = np.zeros((B, C))
+    for b in range(B):
+        for k in range(C):
+            hm = heatmaps[b, k]
+            row, col = np.unravel_index(np.argmax(nms3x3(hm)), hm.shape)
+            score[b, k] = hm[row, col]
+            if offsets is not None:
+                dx, dy = offsets[b, 2 * k, row, col], offsets[b, 2 * k + 1, row, col]
+            else:
+                dx = (
+                    _parabola(hm[row, col - 1], hm[row, col], hm[row, col + 1])
+                    if 0 < col < w - 1
+                    else 0.0
+                )
+                dy = (
+                    _parabola(hm[row - 1, col], hm[row, col], hm[row + 1, col])
+                    if 0 < row < h - 1
+                    else 0.0
+                )
+            uv[b, k] = ((col + dx + 0.5) * stride - 0.5, (row + dy + 0.5) * stride - 0.5)
+    return Peaks(uv_px=uv, score=score, found=score > threshold)

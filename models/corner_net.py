@@ -1,0 +1,143 @@
+"""The corner networks: a grey image in, four corner heatmaps out (TL, TR, BR, BL).
+
+``paper``: the published network (cell.md): a 3x3 convolution, then three times a
+feature module and a 2x2 max-pool, each keeping a same-scale branch that is added to
+the decoder's upsampled map (hourglass, Newell et al.); a 3x3 convolution + ReLU and a
+1x1 convolution + sigmoid give the heatmaps at the input's resolution.
+
+``fast``: our variant from the same blocks. A stride-4 stem (two 3x3 stride-2
+convolutions) puts the hourglass at a quarter of the resolution (16 times fewer
+positions); two poolings and a dilated bottleneck keep the view wide enough to see a
+unit's marks from its corners; the heatmaps come at stride 4 with a sub-pixel offset
+head, as in CornerNet / CenterNet.
+
+Both take (B, 1, H, W) float images in [0, 1] with H and W multiples of 16 (zero-pad
+first, see ``pad_to``) and return a dict: ``heatmaps`` (B, 4, H / s, W / s) in (0, 1),
+``offsets`` (B, 8, H / s, W / s) (x, y per corner, in output cells) or None, and the
+``stride`` s.
+"""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F  # noqa: N812 (the usual name)
+from torch import nn
+
+from models.blocks import ConvNormReLU, FeatureModule
+
+MULTIPLE = 16
+
+
+def pad_to(image: torch.Tensor, multiple: int = MULTIPLE) -> torch.Tensor:
+    """Zero-pad (B, C, H, W) on the right and bottom to multiples of ``multiple``.
+    Pixel coordinates are unchanged (the padding is after the image)."""
+    h, w = image.shape[-2:]
+    return F.pad(image, (0, (-w) % multiple, 0, (-h) % multiple))
+
+
+class Hourglass(nn.Module):
+    """Encoder-decoder with same-scale skips: len(channels) - 1 poolings.
+
+    channels: per level, finest first. dilations: of the bottleneck's feature modules.
+    """
+
+    def __init__(self, channels: list[int], dilations: tuple[int, ...] = (1,)) -> None:
+        super().__init__()
+        self.down = nn.ModuleList(
+            FeatureModule(channels[i], channels[i + 1]) for i in range(len(channels) - 1)
+        )
+        self.skip = nn.ModuleList(FeatureModule(c, c) for c in channels[:-1])
+        self.bottleneck = nn.Sequential(
+            *(FeatureModule(channels[-1], channels[-1], dilation=d) for d in dilations)
+        )
+        self.up = nn.ModuleList(
+            FeatureModule(channels[i + 1], channels[i]) for i in range(len(channels) - 1)
+        )
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        skips = []
+        for down, skip in zip(self.down, self.skip, strict=True):
+            skips.append(skip(x))
+            x = F.max_pool2d(down(x), 2)
+        x = self.bottleneck(x)
+        for up, s in zip(reversed(self.up), reversed(skips), strict=True):
+            x = F.interpolate(up(x), size=s.shape[-2:], mode="nearest") + s
+        return x
+
+
+class CornerNet(nn.Module):
+    """Stem -> hourglass -> heads (module docstring)."""
+
+    def __init__(
+        self,
+        stem: nn.Module,
+        stride: int,
+        channels: list[int],
+        dilations: tuple[int, ...] = (1,),
+        head_channels: int = 32,
+        offsets: bool = False,
+        n_corners: int = 4,
+    ) -> None:
+        super().__init__()
+        self.stride = stride
+        self.stem = stem
+        self.hourglass = Hourglass(channels, dilations)
+        self.head = ConvNormReLU(channels[0], head_channels, k=3)
+        self.heatmap = nn.Conv2d(head_channels, n_corners, 1)
+        self.offset = nn.Conv2d(head_channels, 2 * n_corners, 1) if offsets else None
+        # Start with every pixel at a background probability of about 0.01 (CornerNet),
+        # so the focal loss does not begin by fighting 600k confident mistakes.
+        nn.init.constant_(self.heatmap.bias, -4.6)
+
+    def forward_features(self, image: torch.Tensor) -> torch.Tensor:
+        return self.head(self.hourglass(self.stem(image)))
+
+    def forward_head(self, features: torch.Tensor) -> dict:
+        heatmaps = torch.sigmoid(self.heatmap(features))
+        offsets = self.offset(features) if self.offset is not None else None
+        return {"heatmaps": heatmaps, "offsets": offsets, "stride": self.stride}
+
+    def forward(self, image: torch.Tensor) -> dict:
+        if image.ndim != 4 or image.shape[1] != 1:
+            raise ValueError(f"image must be (B, 1, H, W) grey, got {tuple(image.shape)}")
+        h, w = image.shape[-2:]
+        if h % MULTIPLE or w % MULTIPLE:
+            raise ValueError(f"image size {w}x{h} is not a multiple of {MULTIPLE}: pad_to() it")
+        return self.forward_head(self.forward_features(image))
+
+
+def paper_net(width: int = 16) -> CornerNet:
+    """The published network at input resolution (three poolings)."""
+    c = width
+    return CornerNet(
+        stem=ConvNormReLU(1, c, k=3),
+        stride=1,
+        channels=[c, 2 * c, 2 * c, 4 * c],
+        head_channels=c,
+    )
+
+
+def fast_net(width: int = 32) -> CornerNet:
+    """Our stride-4 variant with offsets (two poolings, dilated bottleneck)."""
+    c = width
+    stem = nn.Sequential(
+        ConvNormReLU(1, c // 2, k=3, stride=2), ConvNormReLU(c // 2, c, k=3, stride=2)
+    )
+    return CornerNet(
+        stem=stem,
+        stride=4,
+        channels=[c, 3 * c // 2, 2 * c],
+        dilations=(1, 2, 4),
+        head_channels=c,
+        offsets=True,
+    )
+
+
+MODELS = {"paper": paper_net, "fast": fast_net}
+
+
+def build_model(name: str, **kwargs) -> CornerNet:
+    """A corner network by name: one of MODELS."""
+    if name not in MODELS:
+        raise ValueError(f"unknown model {name!r}; known: {sorted(MODELS)}")
+    return MODELS[name](**kwargs)

@@ -1,0 +1,121 @@
+"""Training targets and losses of the corner networks (CornerNet, Law and Deng 2018).
+
+Coordinates: image pixels follow OpenCV (the centre of the top-left pixel is (0, 0)).
+An output cell (i, j) at stride s covers image pixels u in [j s - 0.5, (j + 1) s - 0.5);
+its centre is at u = (j + 0.5) s - 0.5. A corner at u lies in cell j = floor((u + 0.5) / s)
+with offset (u + 0.5) / s - j - 0.5 in [-0.5, 0.5) cells from that centre.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+
+def to_cells(uv_px: torch.Tensor, stride: int) -> torch.Tensor:
+    """Image pixels (..., 2) -> output-cell coordinates (..., 2), cell centres at integers."""
+    return (uv_px + 0.5) / stride - 0.5
+
+
+def to_pixels(xy_cells: torch.Tensor, stride: int) -> torch.Tensor:
+    """Output-cell coordinates (..., 2) -> image pixels (..., 2); inverse of to_cells."""
+    return (xy_cells + 0.5) * stride - 0.5
+
+
+def corner_targets(
+    keypoints: torch.Tensor, size_cells: tuple[int, int], stride: int, sigma_cells: float
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Heatmap and offset targets for a batch.
+
+    keypoints: (B, 4, 3) u_px, v_px, visibility (COCO: 2 visible, 1 occluded, 0 out).
+    Only visible corners get a target: a 2-D Gaussian of sigma_cells centred on the exact
+    corner, its nearest cell set to exactly 1 (the focal loss's positive).
+    Returns heatmaps (B, 4, h, w), offsets (B, 4, 2) in cells from the positive cell's
+    centre, cells (B, 4, 2) long (row, col) of the positive, mask (B, 4) bool.
+    """
+    if keypoints.ndim != 3 or keypoints.shape[1:] != (4, 3):
+        raise ValueError(f"keypoints must be (B, 4, 3), got {tuple(keypoints.shape)}")
+    h, w = size_cells
+    xy = to_cells(keypoints[..., :2], stride)
+    cell = torch.floor(xy + 0.5)
+    mask = (keypoints[..., 2] == 2) & (cell[..., 0] >= 0) & (cell[..., 0] < w)
+    mask &= (cell[..., 1] >= 0) & (cell[..., 1] < h)
+    ys = torch.arange(h, dtype=xy.dtype, device=xy.device).view(1, 1, h, 1)
+    xs = torch.arange(w, dtype=xy.dtype, device=xy.device).view(1, 1, 1, w)
+    d2 = (xs - xy[..., 0, None, None]) ** 2 + (ys - xy[..., 1, None, None]) ** 2
+    heat = torch.exp(-d2 / (2 * sigma_cells**2)) * mask[..., None, None]
+    col = cell[..., 0].clamp(0, w - 1).long()
+    row = cell[..., 1].clamp(0, h - 1).long()
+    b, k = torch.nonzero(mask, as_tuple=True)
+    heat[b, k, row[b, k], col[b, k]] = 1.0
+    return heat, xy - cell, torch.stack([row, col], dim=-1), mask
+
+
+def focal_loss(
+    pred: torch.Tensor,
+    target: torch.Tensor,
+    alpha: float = 2.0,
+    beta: float = 4.0,
+    n_pos: torch.Tensor | float | None = None,
+    eps: float = 1e-6,
+) -> torch.Tensor:
+    """CornerNet's focal loss, normalised by the number of positives (cell.md; the
+    paper's printed positive term has a typo: it is (1 - p)^alpha log p).
+
+    pred, target: (B, C, h, w); a positive is where target == 1.
+    n_pos: the count to normalise by (default: the positives here; pass the count over
+    all processes when training data-parallel, so the loss is that of the whole batch).
+    """
+    p = pred.clamp(eps, 1 - eps)
+    pos = target == 1
+    pos_term = torch.log(p) * (1 - p) ** alpha * pos
+    neg_term = torch.log(1 - p) * p**alpha * (1 - target) ** beta * (~pos)
+    if n_pos is None:
+        n_pos = pos.sum()
+    return -(pos_term.sum() + neg_term.sum()) / torch.clamp(torch.as_tensor(n_pos), min=1)
+
+
+def offset_loss(
+    offsets: torch.Tensor,
+    cells: torch.Tensor,
+    target: torch.Tensor,
+    mask: torch.Tensor,
+    n_pos: torch.Tensor | float | None = None,
+) -> torch.Tensor:
+    """L1 loss of the predicted sub-cell offsets at each visible corner's cell.
+
+    offsets: (B, 8, h, w) predicted (x, y) per corner; cells: (B, 4, 2) (row, col);
+    target: (B, 4, 2) (x, y) in cells; mask: (B, 4) which corners count.
+    """
+    b, k = torch.nonzero(mask, as_tuple=True)
+    if n_pos is None:
+        n_pos = mask.sum()
+    if b.numel() == 0:
+        return offsets.sum() * 0.0
+    row, col = cells[b, k, 0], cells[b, k, 1]
+    pred = torch.stack([offsets[b, 2 * k, row, col], offsets[b, 2 * k + 1, row, col]], dim=-1)
+    return (pred - target[b, k]).abs().sum() / torch.clamp(torch.as_tensor(n_pos), min=1)
+
+
+class CornerLoss(nn.Module):
+    """Focal loss on the heatmaps plus offset_weight x L1 on the offsets (if predicted)."""
+
+    def __init__(
+        self, sigma_cells: float, offset_weight: float = 1.0, alpha: float = 2.0, beta: float = 4.0
+    ) -> None:
+        super().__init__()
+        self.sigma_cells, self.offset_weight = sigma_cells, offset_weight
+        self.alpha, self.beta = alpha, beta
+
+    def forward(self, out: dict, keypoints: torch.Tensor, n_pos=None) -> dict:
+        heat = out["heatmaps"]
+        target, off_target, cells, mask = corner_targets(
+            keypoints, tuple(heat.shape[-2:]), out["stride"], self.sigma_cells
+        )
+        losses = {"focal": focal_loss(heat, target, self.alpha, self.beta, n_pos)}
+        total = losses["focal"]
+        if out.get("offsets") is not None:
+            losses["offset"] = offset_loss(out["offsets"], cells, off_target, mask, n_pos)
+            total = total + self.offset_weight * losses["offset"]
+        losses["total"] = total
+        return losses

@@ -1,0 +1,70 @@
+"""Augmentation keeps images and labels together and never renames a corner."""
+
+import numpy as np
+import torch
+
+from train.augment import AugmentParams, augment, hflip
+
+KP = torch.tensor([[[30.0, 20.0, 2], [100.0, 25.0, 2], [95.0, 70.0, 2], [35.0, 75.0, 2]]])
+
+
+def _dot(k, h=96, w=128):
+    """A dark image with one 3 x 3 bright square on corner k of KP."""
+    img = torch.zeros(1, 1, h, w)
+    u, v = int(KP[0, k, 0]), int(KP[0, k, 1])
+    img[0, 0, v - 1 : v + 2, u - 1 : u + 2] = 1.0
+    return img
+
+
+def _centroid(img):
+    w = img[0, 0].numpy()
+    v, u = np.mgrid[0 : w.shape[0], 0 : w.shape[1]]
+    return np.array([(w * u).sum(), (w * v).sum()]) / w.sum()
+
+
+def _check(p, seed):
+    """Each corner's dot, augmented with the same draw, lands on that corner's new label."""
+    for k in range(4):
+        out, kp2 = augment(_dot(k), KP, p, torch.Generator().manual_seed(seed))
+        if kp2[0, k, 2] == 2 and out.sum() > 8.5:  # the dot is wholly inside
+            np.testing.assert_allclose(_centroid(out), kp2[0, k, :2].numpy(), atol=0.05)
+    return kp2
+
+
+def test_geometric_augmentation_moves_labels_with_the_image():
+    p = AugmentParams(
+        rotation_deg=40,
+        scale=(0.9, 1.1),
+        shift_frac=0.03,
+        brightness=0,
+        contrast=(1, 1),
+        noise_std=0,
+        blur_sigma_px=(0, 0),
+    )
+    for seed in range(5):
+        _check(p, seed)
+
+
+def test_no_default_augmentation_renames_a_corner():
+    """Under the default augmentation's geometry, corner k's label follows corner k's
+    dot, and the corners keep their cyclic order TL -> TR -> BR -> BL (the signed area
+    keeps its sign): rotations turn the unit, nothing mirrors it."""
+    p = AugmentParams(noise_std=0, blur_sigma_px=(0, 0), brightness=0, contrast=(1, 1))
+    assert not p.flip
+    q0 = KP[0, :, :2].numpy()
+    sign = np.sign(sum(np.cross(q0[i], q0[(i + 1) % 4]) for i in range(4)))
+    for seed in range(10):
+        kp2 = _check(p, seed)
+        if np.all(kp2[0, :, 2].numpy() == 2):
+            q = kp2[0, :, :2].numpy()
+            assert np.sign(sum(np.cross(q[i], q[(i + 1) % 4]) for i in range(4))) == sign
+
+
+def test_flip_mirrors_and_swaps_left_and_right_names():
+    img = _dot(1)  # the TR dot
+    out, kp2 = hflip(img, KP)
+    w = img.shape[-1]
+    # The new TL is the old TR mirrored, and so on.
+    assert kp2[0, 0, 0] == (w - 1) - KP[0, 1, 0] and kp2[0, 0, 1] == KP[0, 1, 1]
+    assert kp2[0, 3, 0] == (w - 1) - KP[0, 2, 0]
+    np.testing.assert_allclose(_centroid(out), kp2[0, 0, :2].numpy(), atol=1e-6)

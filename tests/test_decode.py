@@ -1,0 +1,45 @@
+"""Peak decoding shared by evaluation and inference."""
+
+import numpy as np
+import pytest
+
+from inference.decode import decode, nms3x3
+
+
+def _gaussian(h, w, x0, y0, sigma=1.5, peak=0.95):
+    y, x = np.mgrid[0:h, 0:w]
+    return peak * np.exp(-((x - x0) ** 2 + (y - y0) ** 2) / (2 * sigma**2))
+
+
+def test_nms_keeps_only_local_maxima():
+    hm = np.zeros((7, 7), np.float32)
+    hm[3, 3], hm[3, 4], hm[0, 6] = 0.9, 0.5, 0.7
+    out = nms3x3(hm)
+    assert out[3, 3] == pytest.approx(0.9) and out[3, 4] == 0 and out[0, 6] == pytest.approx(0.7)
+
+
+def test_sub_pixel_peak_of_a_gaussian_at_stride_one():
+    heat = np.stack(
+        [
+            _gaussian(30, 40, 12.3, 7.8),
+            _gaussian(30, 40, 30.0, 20.0),
+            _gaussian(30, 40, 5.49, 25.51),
+            _gaussian(30, 40, 20, 10, peak=0.5),
+        ]
+    )
+    peaks = decode(heat[None], None, stride=1)
+    np.testing.assert_allclose(
+        peaks.uv_px[0, :3], [[12.3, 7.8], [30.0, 20.0], [5.49, 25.51]], atol=1e-3
+    )
+    assert peaks.found.tolist() == [[True, True, True, False]]  # 0.5 is below 0.8
+
+
+def test_offsets_place_the_corner_inside_its_cell_at_stride_four():
+    heat = np.zeros((1, 4, 10, 12), np.float32)
+    offsets = np.zeros((1, 8, 10, 12), np.float32)
+    heat[0, 0, 3, 5] = 0.9
+    offsets[0, 0, 3, 5], offsets[0, 1, 3, 5] = 0.25, -0.4
+    peaks = decode(heat, offsets, stride=4)
+    # Cell (3, 5) has its centre at pixel ((5 + 0.5) 4 - 0.5, (3 + 0.5) 4 - 0.5) = (21.5, 13.5).
+    np.testing.assert_allclose(peaks.uv_px[0, 0], [21.5 + 1.0, 13.5 - 1.6], atol=1e-6)
+    assert peaks.found[0].tolist() == [True, False, False, False]

@@ -1,0 +1,62 @@
+"""Targets and losses of the corner network, against hand-computed values."""
+
+import math
+
+import pytest
+import torch
+
+from models.losses import CornerLoss, corner_targets, focal_loss, offset_loss, to_cells, to_pixels
+
+
+def test_focal_loss_matches_hand_computation():
+    pred = torch.tensor([0.9, 0.2, 0.1]).view(1, 1, 1, 3)
+    target = torch.tensor([1.0, 0.5, 0.0]).view(1, 1, 1, 3)
+    pos = math.log(0.9) * 0.1**2  # (1 - p)^2 log p at the positive
+    neg1 = math.log(0.8) * 0.2**2 * 0.5**4  # log(1 - p) p^2 (1 - y)^4
+    neg2 = math.log(0.9) * 0.1**2 * 1.0
+    assert focal_loss(pred, target).item() == pytest.approx(-(pos + neg1 + neg2), rel=1e-5)
+    # Normalised by the positives: two images, two positives, twice the sum / 2.
+    two = focal_loss(pred.repeat(2, 1, 1, 1), target.repeat(2, 1, 1, 1))
+    assert two.item() == pytest.approx(-(pos + neg1 + neg2), rel=1e-5)
+    assert focal_loss(pred, target, n_pos=4).item() == pytest.approx(
+        -(pos + neg1 + neg2) / 4, rel=1e-5
+    )
+
+
+def test_focal_loss_gradients_are_right():
+    torch.manual_seed(0)
+    pred = torch.rand(1, 2, 3, 4, dtype=torch.float64).clamp(0.05, 0.95).requires_grad_()
+    target = torch.rand(1, 2, 3, 4, dtype=torch.float64) * 0.9
+    target[0, 0, 1, 2] = 1.0
+    assert torch.autograd.gradcheck(lambda p: focal_loss(p, target), (pred,))
+
+
+def test_cell_coordinates_round_trip_and_centre_convention():
+    uv = torch.tensor([[10.3, 7.0], [-0.5, 3.5]])
+    assert torch.allclose(to_pixels(to_cells(uv, 4), 4), uv)
+    # Cell 0 at stride 4 covers pixels -0.5 .. 3.5, its centre is pixel 1.5.
+    assert torch.allclose(to_cells(torch.tensor([1.5, 1.5]), 4), torch.zeros(2))
+
+
+def test_targets_put_one_positive_per_visible_corner():
+    kp = torch.tensor([[[10.3, 5.9, 2], [30.0, 6.0, 1], [30.0, 20.0, 2], [200.0, 8.0, 2]]])
+    heat, off, cells, mask = corner_targets(kp, (8, 12), stride=4, sigma_cells=1.0)
+    # TL: cells (10.3 + 0.5) / 4 - 0.5 = 2.2, (5.9 + 0.5) / 4 - 0.5 = 1.1 -> cell (1, 2).
+    assert mask.tolist() == [[True, False, True, False]]  # occluded and off-map: no target
+    assert cells[0, 0].tolist() == [1, 2]
+    assert torch.allclose(off[0, 0], torch.tensor([0.2, 0.1]), atol=1e-6)
+    assert heat[0, 0, 1, 2] == 1.0 and (heat[0, 0] == 1).sum() == 1
+    assert heat[0, 1].max() == 0 and heat[0, 3].max() == 0
+    # Elsewhere the Gaussian of the exact position: cell (1, 3) is 0.8 cells from it.
+    assert heat[0, 0, 1, 3].item() == pytest.approx(math.exp(-(0.8**2 + 0.1**2) / 2), rel=1e-5)
+
+
+def test_offset_loss_and_corner_loss():
+    kp = torch.tensor([[[10.3, 5.9, 2], [0, 0, 0], [0, 0, 0], [0, 0, 0]]])
+    offsets = torch.zeros(1, 8, 8, 12)
+    offsets[0, 0, 1, 2], offsets[0, 1, 1, 2] = 0.5, 0.1  # x off by 0.3, y right
+    _, off, cells, mask = corner_targets(kp, (8, 12), 4, 1.0)
+    assert offset_loss(offsets, cells, off, mask).item() == pytest.approx(0.3, abs=1e-6)
+    heat = torch.full((1, 4, 8, 12), 0.01)
+    losses = CornerLoss(sigma_cells=1.0)({"heatmaps": heat, "offsets": offsets, "stride": 4}, kp)
+    assert losses["total"].item() == pytest.approx(losses["focal"].item() + 0.3, abs=1e-5)

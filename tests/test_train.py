@@ -1,0 +1,196 @@
+"""Short training runs: the loss falls, checkpoints resume, the log is written."""
+
+import csv
+
+import pytest
+import torch
+
+from data_synth.dataset import generate
+from mixline.config import CONFIG_DIR
+from mixline.yamlio import ConfigError
+from train.config import TrainConfig, load_train_config
+from train.train import main, train
+
+QUIET = {
+    "rotation_deg": 0,
+    "scale": [1, 1],
+    "shift_frac": 0,
+    "brightness": 0,
+    "contrast": [1, 1],
+    "noise_std": 0,
+    "blur_sigma_px": [0, 0],
+}
+
+
+@pytest.fixture(scope="module")
+def tiny(tmp_path_factory):
+    out = tmp_path_factory.mktemp("data") / "ds"
+    generate(CONFIG_DIR / "synth.yaml", out, 4, seed=3, progress=False)
+    return out
+
+
+def _cfg(tiny, out, **optim):
+    return TrainConfig.model_validate(
+        {
+            "model": {"name": "fast", "width": 8},
+            "data": {
+                "train": [{"path": str(tiny)}],
+                "val": {"path": str(tiny)},
+                "epoch_samples": 8,
+            },
+            "optim": {"batch": 2, "epochs": 3, "lr": 3e-3, **optim},
+            "augment": QUIET,
+            "run": {"out": str(out), "seed": 1, "threads": 2},
+        }
+    )
+
+
+def _rows(out):
+    with open(out / "metrics.csv", newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def test_loss_falls_and_a_run_resumes(tiny, tmp_path):
+    out = tmp_path / "run"
+    train(_cfg(tiny, out))
+    rows = _rows(out)
+    assert [r["epoch"] for r in rows] == ["1", "2", "3"]
+    # The validation set is the 4 training images: learning them lowers its loss.
+    assert float(rows[-1]["val_loss"]) < 0.9 * float(rows[0]["val_loss"])
+    assert (out / "curves.png").stat().st_size > 0 and (out / "best.pt").exists()
+    ckpt = torch.load(out / "last.pt", weights_only=False)
+    assert {"model", "optimizer", "scheduler", "epoch", "best_metric", "config"} <= set(ckpt)
+    assert ckpt["epoch"] == 2 and ckpt["config"]["model"]["width"] == 8
+    # Going on to epoch 4 keeps the log and continues from the checkpoint.
+    train(_cfg(tiny, out, epochs=4), resume=True)
+    rows2 = _rows(out)
+    assert [r["epoch"] for r in rows2] == ["1", "2", "3", "4"] and rows2[:3] == rows
+    assert torch.load(out / "last.pt", weights_only=False)["epoch"] == 3
+
+
+def test_a_fixed_seed_gives_a_repeatable_run(tiny, tmp_path):
+    a, b = tmp_path / "a", tmp_path / "b"
+    train(_cfg(tiny, a, epochs=1))
+    train(_cfg(tiny, b, epochs=1))
+    wa = torch.load(a / "last.pt", weights_only=False)["model"]
+    wb = torch.load(b / "last.pt", weights_only=False)["model"]
+    assert all(torch.equal(wa[k], wb[k]) for k in wa)
+
+
+def test_the_paper_network_trains(tiny, tmp_path):
+    cfg = _cfg(tiny, tmp_path / "paper", epochs=2).model_copy(
+        update={"model": TrainConfig.model_fields["model"].annotation(name="paper", width=8)}
+    )
+    train(cfg)
+    rows = _rows(tmp_path / "paper")
+    assert float(rows[-1]["val_loss"]) < float(rows[0]["val_loss"])
+
+
+def test_config_errors_and_overrides(tmp_path, capsys):
+    cfg = load_train_config(CONFIG_DIR / "train.yaml", ["optim.epochs=3", "run.out=/tmp/x"])
+    assert cfg.optim.epochs == 3 and cfg.run.out == "/tmp/x"
+    with pytest.raises(ConfigError, match=r"optim\.epochz: unknown key"):
+        load_train_config(CONFIG_DIR / "train.yaml", ["optim.epochz=3"])
+    with pytest.raises(ConfigError, match=r"optim\.lr"):
+        load_train_config(CONFIG_DIR / "train.yaml", ["optim.lr=fast"])
+    assert (
+        main(
+            [
+                "--config",
+                str(CONFIG_DIR / "train.yaml"),
+                "--resume",
+                f"run.out={tmp_path / 'none'}",
+                "data.train=[{path: /nonexistent}]",
+            ]
+        )
+        == 2
+    )
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("train: error:")
+
+
+def test_eval_reports_the_issue_keys_and_draws_the_worst(tiny, tmp_path, capsys):
+    import json
+
+    from mixline.cli import main as mixline
+
+    out = tmp_path / "run"
+    train(_cfg(tiny, out, epochs=1))
+    report, gallery = tmp_path / "eval.json", tmp_path / "worst.png"
+    assert (
+        mixline(
+            [
+                "eval",
+                "--model",
+                str(out / "last.pt"),
+                "--data",
+                str(tiny),
+                "--json",
+                str(report),
+                "--gallery",
+                str(gallery),
+            ]
+        )
+        == 0
+    )
+    result = json.loads(report.read_text())
+    assert result == json.loads(capsys.readouterr().out)
+    for key in (
+        "n_images",
+        "pckm",
+        "ap",
+        "median_error_px",
+        "miss_rate",
+        "false_positive_rate",
+        "ms_per_image",
+    ):
+        assert key in result
+    assert set(result["pckm"]) == {"0.005", "0.01", "0.02", "0.05"}
+    assert result["n_images"] == 4 and gallery.stat().st_size > 0
+    bad = tmp_path / "bad.pt"
+    bad.write_bytes(b"not a checkpoint")
+    assert mixline(["eval", "--model", str(bad), "--data", str(tiny)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("mixline: error:")
+
+
+def test_data_parallel_run_matches_one_process(tiny, tmp_path):
+    """torchrun --nproc_per_node=2 (gloo) trains to the weights of one process, up to
+    floating-point noise: same batches, same augmentation, the batch's loss."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    import yaml
+
+    one, two = tmp_path / "one", tmp_path / "two"
+    cfg = _cfg(tiny, one, epochs=1)
+    train(cfg)
+    config = tmp_path / "train.yaml"
+    data = cfg.model_dump()
+    data["run"]["out"] = str(two)
+    config.write_text(yaml.safe_dump(data))
+    script = Path(__file__).resolve().parent.parent / "train" / "train.py"
+    run = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "torch.distributed.run",
+            "--nproc_per_node=2",
+            "--master_port=29533",
+            str(script),
+            "--config",
+            str(config),
+            "run.threads=1",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert run.returncode == 0, run.stderr[-2000:]
+    wa = torch.load(one / "last.pt", weights_only=False)["model"]
+    wb = torch.load(two / "last.pt", weights_only=False)["model"]
+    for k in wa:
+        torch.testing.assert_close(wb[k], wa[k], atol=1e-5, rtol=1e-4)
+    ra, rb = _rows(one)[0], _rows(two)[0]
+    assert float(rb["train_loss"]) == pytest.approx(float(ra["train_loss"]), rel=1e-4)

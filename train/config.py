@@ -1,0 +1,117 @@
+"""The typed training config (``configs/train.yaml``) and command-line overrides.
+
+Overrides are ``section.key=value`` with the value read as YAML:
+``python train/train.py --config configs/train.yaml optim.epochs=3 run.out=runs/try``.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated, Literal
+
+import yaml
+from annotated_types import Len
+from pydantic import Field, ValidationError
+
+from mixline.config import CONFIG_DIR, Strict, _key_path, _message, load_model
+from mixline.yamlio import ConfigError, read_yaml
+
+Positive = Annotated[float, Field(gt=0)]
+
+
+class SynthSource(Strict):
+    """Render this dataset first with `mixline synth` (resumes; nothing to do if done)."""
+
+    n: Annotated[int, Field(ge=1)]
+    seed: Annotated[int, Field(ge=0)]
+    config: str = str(CONFIG_DIR / "synth.yaml")
+    workers: Annotated[int, Field(ge=1)] = 2
+
+
+class DataSource(Strict):
+    """A COCO keypoints folder; weight: its share of each epoch's samples."""
+
+    path: str
+    weight: Positive = 1.0
+    synth: SynthSource | None = None
+
+
+class DataConfig(Strict):
+    train: Annotated[list[DataSource], Len(1)]
+    val: DataSource
+    #: Training samples per epoch (default: the training sets' total size).
+    epoch_samples: Annotated[int, Field(ge=1)] | None = None
+    #: Validation images used per epoch (default: all).
+    val_samples: Annotated[int, Field(ge=1)] | None = None
+
+
+class ModelConfig(Strict):
+    name: Literal["paper", "fast"] = "fast"
+    width: Annotated[int, Field(ge=8, le=128)] = 16
+
+
+class TargetConfig(Strict):
+    #: Gaussian radius of the heatmap targets, in output cells.
+    sigma_cells: Positive = 1.0
+    offset_weight: Annotated[float, Field(ge=0)] = 1.0
+
+
+class OptimConfig(Strict):
+    lr: Positive = 1e-3
+    batch: Annotated[int, Field(ge=1)] = 8
+    epochs: Annotated[int, Field(ge=1)] = 300
+    #: Halve the learning rate when the validation loss has not fallen for this many epochs.
+    plateau_patience: Annotated[int, Field(ge=1)] = 15
+    plateau_factor: Annotated[float, Field(gt=0, lt=1)] = 0.5
+    grad_clip: Positive = 10.0
+
+
+class AugmentConfig(Strict):
+    rotation_deg: Annotated[float, Field(ge=0, le=180)] = 180.0
+    scale: Annotated[list[Positive], Len(2, 2)] = [0.9, 1.1]
+    shift_frac: Annotated[float, Field(ge=0, le=0.5)] = 0.05
+    brightness: Annotated[float, Field(ge=0, le=1)] = 0.1
+    contrast: Annotated[list[Positive], Len(2, 2)] = [0.75, 1.25]
+    noise_std: Annotated[float, Field(ge=0, le=1)] = 0.02
+    blur_sigma_px: Annotated[list[Annotated[float, Field(ge=0)]], Len(2, 2)] = [0.0, 1.0]
+    #: Mirrors the product (a unit that does not exist); corner names are swapped.
+    flip: bool = False
+
+
+class RunConfig(Strict):
+    out: str = "runs/fast"
+    seed: Annotated[int, Field(ge=0)] = 0
+    threads: Annotated[int, Field(ge=1)] = 2
+
+
+class TrainConfig(Strict):
+    model: ModelConfig = ModelConfig()
+    data: DataConfig
+    target: TargetConfig = TargetConfig()
+    optim: OptimConfig = OptimConfig()
+    augment: AugmentConfig = AugmentConfig()
+    run: RunConfig = RunConfig()
+
+
+def load_train_config(path: Path | str, overrides: list[str] = ()) -> TrainConfig:
+    """The config at ``path`` with ``section.key=value`` overrides applied; ConfigError
+    naming the key on any fault (an override's key is checked like the file's)."""
+    if not overrides:
+        return load_model(TrainConfig, path)
+    data = read_yaml(path)
+    for item in overrides:
+        key, sep, text = item.partition("=")
+        if not sep or not key:
+            raise ConfigError(path, item, "an override is section.key=value")
+        node = data
+        parts = key.split(".")
+        for part in parts[:-1]:
+            node = node.setdefault(part, {})
+            if not isinstance(node, dict):
+                raise ConfigError(path, key, f"{part} is not a section")
+        node[parts[-1]] = yaml.safe_load(text)
+    try:
+        return TrainConfig.model_validate(data)
+    except ValidationError as exc:
+        err = exc.errors()[0]
+        raise ConfigError(path, _key_path(err["loc"], data), _message(err)) from None

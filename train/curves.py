@@ -1,0 +1,87 @@
+"""Training curves from metrics.csv as a PNG (drawn with OpenCV: no plotting library).
+
+Left: train and validation loss per epoch (log scale). Right: validation PCKm(0.01),
+AP(0.01) and AP(0.02), as in the paper's training figure.
+"""
+
+from __future__ import annotations
+
+import csv
+import itertools
+import os
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+W, H, M = 560, 380, 60  # panel size and margin, px
+COLOURS = [(200, 80, 30), (30, 120, 230), (40, 160, 40), (160, 40, 160)]
+
+
+def _panel(title: str, epochs: np.ndarray, series: dict, log: bool, lo=None, hi=None):
+    img = np.full((H, W, 3), 255, np.uint8)
+    values = np.concatenate([v[np.isfinite(v)] for v in series.values()] or [np.zeros(1)])
+    if log:
+        values = values[values > 0]
+    if values.size == 0:
+        values = np.array([1.0])
+    lo = np.min(values) if lo is None else lo
+    hi = np.max(values) if hi is None else hi
+    if log:
+        lo, hi = np.log10(lo), np.log10(hi)
+    if hi - lo < 1e-9:
+        lo, hi = lo - 0.5, hi + 0.5
+    x0, x1 = M, W - 20
+    y0, y1 = H - M, 40
+    emax = max(float(epochs.max()), 1.0) if epochs.size else 1.0
+
+    def to_px(e, v):
+        vv = np.log10(v) if log else v
+        return (int(x0 + (x1 - x0) * e / emax), int(y0 + (y1 - y0) * (vv - lo) / (hi - lo)))
+
+    cv2.rectangle(img, (x0, y1), (x1, y0), (0, 0, 0), 1)
+    for f in np.linspace(0, 1, 5):
+        y = int(y0 + (y1 - y0) * f)
+        label = lo + (hi - lo) * f
+        text = f"{10**label:.3g}" if log else f"{label:.3g}"
+        cv2.line(img, (x0, y), (x1, y), (225, 225, 225), 1)
+        cv2.putText(img, text, (4, y + 4), 0, 0.4, (0, 0, 0), 1, cv2.LINE_AA)
+    cv2.putText(img, title, (x0, 25), 0, 0.6, (0, 0, 0), 1, cv2.LINE_AA)
+    cv2.putText(img, "epoch", (W // 2 - 20, H - 15), 0, 0.45, (0, 0, 0), 1, cv2.LINE_AA)
+    cv2.putText(img, f"{emax:g}", (x1 - 20, y0 + 18), 0, 0.4, (0, 0, 0), 1, cv2.LINE_AA)
+    for i, (name, v) in enumerate(series.items()):
+        colour = COLOURS[i % len(COLOURS)]
+        ok = np.isfinite(v) & ((v > 0) if log else True)
+        pts = [to_px(e, val) for e, val in zip(epochs[ok], v[ok], strict=True)]
+        for p, q in itertools.pairwise(pts):
+            cv2.line(img, p, q, colour, 2, cv2.LINE_AA)
+        for p in pts[-1:]:
+            cv2.circle(img, p, 3, colour, -1)
+        cv2.putText(img, name, (x0 + 10, y1 + 20 + 18 * i), 0, 0.45, colour, 1, cv2.LINE_AA)
+    return img
+
+
+def plot_curves(csv_path: Path | str, png_path: Path | str) -> None:
+    """Draw metrics.csv (train/train.py's) into png_path, atomically."""
+    with open(csv_path, newline="") as f:
+        rows = list(csv.DictReader(f))
+
+    def col(name):
+        return np.array(
+            [float(r[name]) if r.get(name) not in (None, "", "None") else np.nan for r in rows]
+        )
+
+    epochs = col("epoch")
+    left = _panel("loss", epochs, {"train": col("train_loss"), "val": col("val_loss")}, log=True)
+    right = _panel(
+        "validation accuracy",
+        epochs,
+        {"PCKm(0.01)": col("pckm_0.01"), "AP(0.01)": col("ap_0.01"), "AP(0.02)": col("ap_0.02")},
+        log=False,
+        lo=0.0,
+        hi=1.0,
+    )
+    png_path = Path(png_path)
+    tmp = png_path.with_name(f"{png_path.name}.tmp-{os.getpid()}.png")
+    cv2.imwrite(str(tmp), np.hstack([left, right]))
+    os.replace(tmp, png_path)

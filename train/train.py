@@ -1,0 +1,262 @@
+"""Train the corner network.
+
+    python train/train.py --config configs/train.yaml [section.key=value ...] [--resume]
+
+Renders the synthetic datasets the config names if they are not there yet (`mixline
+synth`, resumable), then trains with Adam, halving the learning rate when the
+validation loss has not fallen for ``optim.plateau_patience`` epochs. Each epoch
+appends a row to RUN/metrics.csv, redraws RUN/curves.png and writes RUN/last.pt (and
+RUN/best.pt when the validation PCKm(0.01) improves), atomically. A checkpoint holds
+the weights, the optimizer and scheduler, the epoch, the best metric, the random
+states and the resolved config; ``--resume`` goes on from RUN/last.pt.
+
+Data-parallel on CPU: ``torchrun --nproc_per_node=2 train/train.py ...`` (gloo). Every
+process draws the same global batch and augmentation and takes its share of it; the
+loss is normalised by the positives of the whole batch and scaled by the number of
+processes, so the averaged gradient is the one-process gradient (GroupNorm does not
+depend on how the batch is split), up to floating-point noise.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import os
+import sys
+import time
+from pathlib import Path
+
+import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))  # run as a script
+
+from mixline.progress import Progress
+from mixline.yamlio import ConfigError
+from models.corner_net import build_model, pad_to
+from models.losses import CornerLoss
+from train.augment import AugmentParams, augment
+from train.config import TrainConfig, load_train_config
+from train.curves import plot_curves
+from train.data import CocoCorners, DataError, collate, mixed_sampler
+from train.evaluate import evaluate
+
+CSV_FIELDS = [
+    "epoch",
+    "lr",
+    "train_loss",
+    "val_loss",
+    "pckm_0.01",
+    "ap_0.01",
+    "ap_0.02",
+    "median_error_px",
+    "miss_rate",
+    "false_positive_rate",
+    "seconds",
+]
+
+
+class TrainError(RuntimeError):
+    """A run that cannot start or go on (bad data, a resume without a checkpoint)."""
+
+
+def prepare_data(source) -> CocoCorners:
+    """The dataset of one DataSource, rendered first when it names a synth run."""
+    path = Path(source.path)
+    if source.synth is not None:
+        from data_synth.dataset import generate
+
+        s = source.synth
+        generate(s.config, path, s.n, s.seed, workers=s.workers)
+    return CocoCorners(path)
+
+
+def save_checkpoint(path: Path, state: dict) -> None:
+    """torch.save through a temporary file and a rename: never half a checkpoint."""
+    tmp = path.with_name(f"{path.name}.tmp-{os.getpid()}")
+    torch.save(state, tmp)
+    os.replace(tmp, path)
+
+
+def _distributed() -> tuple[int, int]:
+    """(rank, world size); joins the gloo process group when started by torchrun."""
+    world = int(os.environ.get("WORLD_SIZE", "1"))
+    if world > 1 and not torch.distributed.is_initialized():
+        torch.distributed.init_process_group("gloo")
+    return (torch.distributed.get_rank() if world > 1 else 0), world
+
+
+def count_positives(kp: torch.Tensor, size_cells: tuple[int, int], stride: int) -> torch.Tensor:
+    """Visible corners that get a heatmap target (inside the output map)."""
+    from models.losses import corner_targets
+
+    return corner_targets(kp, size_cells, stride, 1.0)[3].sum()
+
+
+def train(cfg: TrainConfig, resume: bool = False) -> dict:
+    rank, world = _distributed()
+    if cfg.optim.batch % world:
+        raise TrainError(f"optim.batch {cfg.optim.batch} does not split over {world} processes")
+    out = Path(cfg.run.out)
+    out.mkdir(parents=True, exist_ok=True)
+    torch.set_num_threads(cfg.run.threads)
+    torch.manual_seed(cfg.run.seed)
+    gen = torch.Generator().manual_seed(cfg.run.seed)
+
+    if rank == 0:  # one process renders what is missing; the others wait for it
+        train_sets = [prepare_data(s) for s in cfg.data.train]
+        val_set = prepare_data(cfg.data.val)
+    if world > 1:
+        torch.distributed.barrier()
+    if rank > 0:
+        train_sets = [CocoCorners(s.path) for s in cfg.data.train]
+        val_set = CocoCorners(cfg.data.val.path)
+    concat = torch.utils.data.ConcatDataset(train_sets)
+    epoch_samples = cfg.data.epoch_samples or len(concat)
+    sampler = mixed_sampler(
+        [len(d) for d in train_sets], [s.weight for s in cfg.data.train], epoch_samples, gen
+    )
+    loader = torch.utils.data.DataLoader(
+        concat, batch_size=cfg.optim.batch, sampler=sampler, collate_fn=collate, num_workers=0
+    )
+
+    model = build_model(cfg.model.name, width=cfg.model.width)
+    loss_fn = CornerLoss(cfg.target.sigma_cells, cfg.target.offset_weight)
+    opt = torch.optim.Adam(model.parameters(), lr=cfg.optim.lr)
+    sched = torch.optim.lr_scheduler.ReduceLROnPlateau(
+        opt, factor=cfg.optim.plateau_factor, patience=cfg.optim.plateau_patience
+    )
+    a = cfg.augment
+    aug = AugmentParams(
+        a.rotation_deg,
+        tuple(a.scale),
+        a.shift_frac,
+        a.brightness,
+        tuple(a.contrast),
+        a.noise_std,
+        tuple(a.blur_sigma_px),
+        a.flip,
+    )
+
+    start_epoch, best = 0, -1.0
+    if resume:
+        last = out / "last.pt"
+        if not last.exists():
+            raise TrainError(f"--resume: no checkpoint {last}")
+        ckpt = torch.load(last, weights_only=False)
+        model.load_state_dict(ckpt["model"])
+        opt.load_state_dict(ckpt["optimizer"])
+        sched.load_state_dict(ckpt["scheduler"])
+        start_epoch, best = ckpt["epoch"] + 1, ckpt["best_metric"]
+        torch.set_rng_state(ckpt["rng"]["torch"])
+        gen.set_state(ckpt["rng"]["generator"])
+    elif (out / "metrics.csv").exists() and rank == 0:
+        (out / "metrics.csv").unlink()  # a fresh run starts a fresh log
+    net = model
+    if world > 1:
+        net = torch.nn.parallel.DistributedDataParallel(model)
+    share = cfg.optim.batch // world
+
+    metrics_path = out / "metrics.csv"
+    summary = {}
+    for epoch in range(start_epoch, cfg.optim.epochs):
+        t0 = time.monotonic()
+        model.train()
+        total, batches = 0.0, 0
+        bar = Progress(
+            len(loader),
+            f"epoch {epoch + 1}/{cfg.optim.epochs}",
+            unit="batches",
+            every_s=30.0,
+            stream=None if rank == 0 else open(os.devnull, "w"),
+        )
+        for images, kp in loader:
+            images, kp = augment(images, kp, aug, gen)  # the same on every process
+            images = pad_to(images)
+            cells = (images.shape[-2] // model.stride, images.shape[-1] // model.stride)
+            n_pos = count_positives(kp, cells, model.stride)  # of the whole batch
+            mine = slice(rank * share, (rank + 1) * share)
+            losses = loss_fn(net(images[mine]), kp[mine], n_pos=n_pos)
+            opt.zero_grad(set_to_none=True)
+            (losses["total"] * world).backward()  # DDP averages: this makes it the batch's
+            torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.optim.grad_clip)
+            opt.step()
+            batch_loss = losses["total"].detach()
+            if world > 1:
+                torch.distributed.all_reduce(batch_loss)
+            total += batch_loss.item()
+            batches += 1
+            bar.update()
+        bar.close()
+        val = None
+        if rank == 0:
+            val = evaluate(model, val_set, loss_fn, cfg.optim.batch, cfg.data.val_samples)
+        if world > 1:
+            box = [val]
+            torch.distributed.broadcast_object_list(box, src=0)
+            val = box[0]
+        sched.step(val["loss"])
+        if rank > 0:
+            continue
+        row = {
+            "epoch": epoch + 1,
+            "lr": opt.param_groups[0]["lr"],
+            "train_loss": total / max(batches, 1),
+            "val_loss": val["loss"],
+            "pckm_0.01": val["pckm"]["0.01"],
+            "ap_0.01": val["ap"]["0.01"],
+            "ap_0.02": val["ap"]["0.02"],
+            "median_error_px": val["median_error_px"],
+            "miss_rate": val["miss_rate"],
+            "false_positive_rate": val["false_positive_rate"],
+            "seconds": round(time.monotonic() - t0, 1),
+        }
+        new = not metrics_path.exists()
+        with open(metrics_path, "a", newline="") as f:
+            w = csv.DictWriter(f, CSV_FIELDS)
+            if new:
+                w.writeheader()
+            w.writerow({k: (f"{v:.6g}" if isinstance(v, float) else v) for k, v in row.items()})
+        plot_curves(metrics_path, out / "curves.png")
+        score = val["pckm"]["0.01"]
+        state = {
+            "model": model.state_dict(),
+            "optimizer": opt.state_dict(),
+            "scheduler": sched.state_dict(),
+            "epoch": epoch,
+            "best_metric": max(best, score),
+            "best_metric_name": "val pckm@0.01",
+            "metrics": row,
+            "config": cfg.model_dump(),
+            "rng": {"torch": torch.get_rng_state(), "generator": gen.get_state()},
+        }
+        save_checkpoint(out / "last.pt", state)
+        if score > best:
+            best = score
+            save_checkpoint(out / "best.pt", state)
+        print(
+            f"epoch {epoch + 1}: train {row['train_loss']:.4f}, val {row['val_loss']:.4f}, "
+            f"PCKm(0.01) {score:.4f}, AP(0.01) {row['ap_0.01']:.4f}, "
+            f"median {row['median_error_px']} px, {row['seconds']} s",
+            flush=True,
+        )
+        summary = row
+    return summary
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--config", type=Path, default=Path("configs/train.yaml"))
+    parser.add_argument("--resume", action="store_true", help="go on from RUN/last.pt")
+    parser.add_argument("overrides", nargs="*", metavar="SECTION.KEY=VALUE")
+    args = parser.parse_args(argv)
+    try:
+        cfg = load_train_config(args.config, args.overrides)
+        train(cfg, resume=args.resume)
+    except (ConfigError, DataError, TrainError, ValueError, RuntimeError) as exc:
+        print(f"train: error: {exc}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
