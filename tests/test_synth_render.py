@@ -258,7 +258,9 @@ def test_opengl_context_key_is_stable(renderer, guidance, cell, catalogue):
 
     product = catalogue.get("compact-700")
     scene = top_face_mask_scene(product, unit_pose(cell, product, [0.0, 0.0], 10.0))
+    renderer.render(scene, guidance, cell.T_base_eth, flat=True)
+    before = len(contextdata.storedPointers)  # one per context this process has made
     for _ in range(3):
         renderer.render(scene, guidance, cell.T_base_eth, flat=True)
     assert contextdata.getContext() == contextdata.getContext()
-    assert len(contextdata.storedPointers) <= 2
+    assert len(contextdata.storedPointers) == before

@@ -116,6 +116,7 @@ def test_eval_reports_the_issue_keys_and_draws_the_worst(tiny, tmp_path, capsys)
 
     out = tmp_path / "run"
     train(_cfg(tiny, out, epochs=1))
+    capsys.readouterr()  # the run's own log
     report, gallery = tmp_path / "eval.json", tmp_path / "worst.png"
     assert (
         mixline(
@@ -190,7 +191,10 @@ def test_data_parallel_run_matches_one_process(tiny, tmp_path):
     assert run.returncode == 0, run.stderr[-2000:]
     wa = torch.load(one / "last.pt", weights_only=False)["model"]
     wb = torch.load(two / "last.pt", weights_only=False)["model"]
-    for k in wa:
-        torch.testing.assert_close(wb[k], wa[k], atol=1e-5, rtol=1e-4)
+    # Adam divides each update by the gradient's own size, so where a gradient is near
+    # zero its rounding noise can move that weight by up to lr (3e-3) a step. Almost
+    # all weights agree to rounding; another batch split or loss would move them all.
+    diff = torch.cat([(wb[k] - wa[k]).abs().flatten() for k in wa if wa[k].is_floating_point()])
+    assert diff.median() < 1e-6 and diff.max() < 2e-3 and (diff > 1e-5).float().mean() < 0.1
     ra, rb = _rows(one)[0], _rows(two)[0]
     assert float(rb["train_loss"]) == pytest.approx(float(ra["train_loss"]), rel=1e-4)

@@ -93,7 +93,10 @@ class TorchRunner:
     def __init__(self, path) -> None:
         from models.corner_net import build_model
 
-        ckpt = torch.load(path, map_location="cpu", weights_only=False)
+        try:
+            ckpt = torch.load(path, map_location="cpu", weights_only=False)
+        except Exception as exc:  # torch raises pickle's, zip's or its own errors
+            raise ValueError(f"{path} is not a checkpoint ({type(exc).__name__})") from None
         try:
             m = ckpt["config"]["model"]
             self.model = build_model(m["name"], width=m["width"])
