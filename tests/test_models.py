@@ -1,0 +1,54 @@
+"""The corner networks: every variant builds, runs, and gives the documented outputs."""
+
+import pytest
+import torch
+
+from models.blocks import FeatureModule
+from models.corner_net import MODELS, build_model, pad_to
+
+
+@pytest.mark.parametrize("name", sorted(MODELS))
+def test_every_variant_builds_runs_and_keeps_the_output_contract(name):
+    torch.manual_seed(0)
+    model = build_model(name, width=8).eval()
+    image = pad_to(torch.rand(2, 1, 50, 70))
+    assert image.shape[-2:] == (64, 80)
+    with torch.no_grad():
+        out = model(image)
+    s = out["stride"]
+    assert out["heatmaps"].shape == (2, 4, 64 // s, 80 // s)
+    assert torch.all((out["heatmaps"] > 0) & (out["heatmaps"] < 1))
+    assert not torch.isnan(out["heatmaps"]).any()
+    if out["offsets"] is not None:
+        assert out["offsets"].shape == (2, 8, 64 // s, 80 // s)
+    # Untrained, every pixel starts near the background probability 0.01 (bias prior).
+    assert out["heatmaps"].mean() < 0.05
+
+
+def test_sizes_that_are_not_multiples_of_16_are_refused():
+    model = build_model("fast", width=8)
+    with pytest.raises(ValueError, match="multiple of 16"):
+        model(torch.rand(1, 1, 50, 64))
+    with pytest.raises(ValueError, match="grey"):
+        model(torch.rand(1, 3, 64, 64))
+    with pytest.raises(ValueError, match="unknown model"):
+        build_model("resnet")
+
+
+def test_feature_module_is_residual_and_adapts_channels():
+    fm = FeatureModule(16, 16)
+    x = torch.rand(1, 16, 8, 8)
+    # With both branches zeroed, the module is the identity (the residual path).
+    for conv in (fm.branch1[0], fm.branch3[0]):
+        torch.nn.init.zeros_(conv.weight)
+    for norm in (fm.branch1[1], fm.branch3[1]):
+        torch.nn.init.zeros_(norm.bias)
+    assert torch.allclose(fm(x), x)
+    assert FeatureModule(16, 24)(x).shape == (1, 24, 8, 8)
+
+
+def test_padding_is_after_the_image():
+    image = torch.rand(1, 1, 5, 7)
+    padded = pad_to(image)
+    assert padded.shape[-2:] == (16, 16)
+    assert torch.equal(padded[..., :5, :7], image) and padded[..., 5:, :].abs().sum() == 0
