@@ -22,6 +22,12 @@ def _centroid(img):
     return np.array([(w * u).sum(), (w * v).sum()]) / w.sum()
 
 
+def _signed_area(q):
+    """Shoelace area of a polygon (N, 2): its sign is the corners' turning direction."""
+    x, y = q[:, 0], q[:, 1]
+    return 0.5 * float(np.sum(x * np.roll(y, -1) - np.roll(x, -1) * y))
+
+
 def _check(p, seed):
     """Each corner's dot, augmented with the same draw, lands on that corner's new label."""
     for k in range(4):
@@ -51,13 +57,11 @@ def test_no_default_augmentation_renames_a_corner():
     keeps its sign): rotations turn the unit, nothing mirrors it."""
     p = AugmentParams(noise_std=0, blur_sigma_px=(0, 0), brightness=0, contrast=(1, 1))
     assert not p.flip
-    q0 = KP[0, :, :2].numpy()
-    sign = np.sign(sum(np.cross(q0[i], q0[(i + 1) % 4]) for i in range(4)))
+    sign = np.sign(_signed_area(KP[0, :, :2].numpy()))
     for seed in range(10):
         kp2 = _check(p, seed)
         if np.all(kp2[0, :, 2].numpy() == 2):
-            q = kp2[0, :, :2].numpy()
-            assert np.sign(sum(np.cross(q[i], q[(i + 1) % 4]) for i in range(4))) == sign
+            assert np.sign(_signed_area(kp2[0, :, :2].numpy())) == sign
 
 
 def test_flip_mirrors_and_swaps_left_and_right_names():
