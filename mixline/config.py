@@ -439,7 +439,12 @@ def load_catalogue(path: Path | str = CONFIG_DIR / "products.yaml") -> Catalogue
 
 def load_model(model: type[Strict], path: Path | str):
     """Read ``path`` into ``model``; ConfigError naming file and key on any fault."""
-    data = read_yaml(path)
+    return validate_data(model, read_yaml(path), path)
+
+
+def validate_data(model: type[Strict], data: object, path: Path | str):
+    """``data`` (as read from ``path``, maybe changed since) into ``model``; ConfigError
+    naming the file and the key on any fault."""
     if not isinstance(data, dict):
         raise ConfigError(path, "", f"must be a mapping of keys, got {type(data).__name__}")
     try:

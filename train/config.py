@@ -11,9 +11,9 @@ from typing import Annotated, Literal
 
 import yaml
 from annotated_types import Len
-from pydantic import Field, ValidationError
+from pydantic import Field
 
-from mixline.config import CONFIG_DIR, Strict, _key_path, _message, load_model
+from mixline.config import CONFIG_DIR, Strict, load_model, validate_data
 from mixline.yamlio import ConfigError, read_yaml
 
 Positive = Annotated[float, Field(gt=0)]
@@ -110,8 +110,4 @@ def load_train_config(path: Path | str, overrides: list[str] = ()) -> TrainConfi
             if not isinstance(node, dict):
                 raise ConfigError(path, key, f"{part} is not a section")
         node[parts[-1]] = yaml.safe_load(text)
-    try:
-        return TrainConfig.model_validate(data)
-    except ValidationError as exc:
-        err = exc.errors()[0]
-        raise ConfigError(path, _key_path(err["loc"], data), _message(err)) from None
+    return validate_data(TrainConfig, data, path)
