@@ -7,6 +7,7 @@
     mixline targets --product NAME --object-pose-json FILE
     mixline synth --out DIR --n N --seed S [--config FILE] [--workers K] [--preview]
     mixline eval --data DIR [--model PATH] [--json OUT] [--gallery PNG]
+    mixline export --checkpoint CKPT --out MODEL.onnx
 
 Results go to stdout as JSON (``cycle`` prints a table unless ``--json``). Bad input
 gives one line on stderr and exit code 2. Lengths in mm, angles in degrees; RPY is the
@@ -302,12 +303,28 @@ def build_parser() -> argparse.ArgumentParser:
         "--preview", action="store_true", help="also write DIR/preview.png, labels drawn"
     )
     ev = sub.add_parser("eval", help="accuracy and speed of a corner network on a dataset")
-    ev.add_argument("--model", type=Path, default=REFERENCE_MODEL, help="checkpoint (.pt)")
+    ev.add_argument(
+        "--model", type=Path, default=REFERENCE_MODEL, help="checkpoint (.pt) or ONNX (.onnx)"
+    )
     ev.add_argument("--data", type=Path, required=True, metavar="DIR", help="COCO keypoints")
     ev.add_argument("--json", type=Path, metavar="OUT", help="also write the results here")
     ev.add_argument("--gallery", type=Path, metavar="PNG", help="the worst images, drawn")
     ev.add_argument("--limit", type=int, help="only the first N images")
+    ex = sub.add_parser("export", help="a checkpoint as an ONNX file, checked in onnxruntime")
+    ex.add_argument("--checkpoint", type=Path, default=REFERENCE_MODEL, help="checkpoint (.pt)")
+    ex.add_argument("--out", type=Path, required=True, metavar="MODEL.onnx", help="ONNX file")
     return parser
+
+
+def cmd_export(args: argparse.Namespace) -> dict:
+    from inference.network import export_checked
+
+    out = export_checked(args.checkpoint, args.out)
+    print(
+        f"export: {out['onnx']}, largest difference from PyTorch {out['max_abs_difference']:.1e}",
+        file=sys.stderr,
+    )
+    return out
 
 
 def cmd_eval(args: argparse.Namespace) -> dict:
@@ -389,8 +406,8 @@ def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     args = build_parser().parse_args(_join_list_values(argv))
     try:
-        if args.command == "eval":
-            print(_dumps(cmd_eval(args)))
+        if args.command in ("eval", "export"):
+            print(_dumps(cmd_eval(args) if args.command == "eval" else cmd_export(args)))
             return 0
         if args.command == "synth":
             from data_synth.dataset import SynthError

@@ -22,6 +22,21 @@ def to_pixels(xy_cells: torch.Tensor, stride: int) -> torch.Tensor:
     return (xy_cells + 0.5) * stride - 0.5
 
 
+def positive_mask(
+    keypoints: torch.Tensor, size_cells: tuple[int, int], stride: int
+) -> torch.Tensor:
+    """(B, 4) bool: the visible corners whose nearest output cell lies in the map.
+
+    keypoints: (B, 4, 3) u_px, v_px, visibility (COCO: 2 visible, 1 occluded, 0 out).
+    """
+    if keypoints.ndim != 3 or keypoints.shape[1:] != (4, 3):
+        raise ValueError(f"keypoints must be (B, 4, 3), got {tuple(keypoints.shape)}")
+    h, w = size_cells
+    cell = torch.floor(to_cells(keypoints[..., :2], stride) + 0.5)
+    mask = (keypoints[..., 2] == 2) & (cell[..., 0] >= 0) & (cell[..., 0] < w)
+    return mask & (cell[..., 1] >= 0) & (cell[..., 1] < h)
+
+
 def corner_targets(
     keypoints: torch.Tensor, size_cells: tuple[int, int], stride: int, sigma_cells: float
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -33,13 +48,10 @@ def corner_targets(
     Returns heatmaps (B, 4, h, w), offsets (B, 4, 2) in cells from the positive cell's
     centre, cells (B, 4, 2) long (row, col) of the positive, mask (B, 4) bool.
     """
-    if keypoints.ndim != 3 or keypoints.shape[1:] != (4, 3):
-        raise ValueError(f"keypoints must be (B, 4, 3), got {tuple(keypoints.shape)}")
     h, w = size_cells
+    mask = positive_mask(keypoints, size_cells, stride)
     xy = to_cells(keypoints[..., :2], stride)
     cell = torch.floor(xy + 0.5)
-    mask = (keypoints[..., 2] == 2) & (cell[..., 0] >= 0) & (cell[..., 0] < w)
-    mask &= (cell[..., 1] >= 0) & (cell[..., 1] < h)
     ys = torch.arange(h, dtype=xy.dtype, device=xy.device).view(1, 1, h, 1)
     xs = torch.arange(w, dtype=xy.dtype, device=xy.device).view(1, 1, 1, w)
     d2 = (xs - xy[..., 0, None, None]) ** 2 + (ys - xy[..., 1, None, None]) ** 2

@@ -3,7 +3,8 @@
 import numpy as np
 import torch
 
-from train.augment import AugmentParams, augment, hflip
+from train.augment import augment, hflip
+from train.config import AugmentConfig
 
 KP = torch.tensor([[[30.0, 20.0, 2], [100.0, 25.0, 2], [95.0, 70.0, 2], [35.0, 75.0, 2]]])
 
@@ -38,14 +39,14 @@ def _check(p, seed):
 
 
 def test_geometric_augmentation_moves_labels_with_the_image():
-    p = AugmentParams(
-        rotation_deg=40,
-        scale=(0.9, 1.1),
+    p = AugmentConfig(
+        rotation_deg=40.0,
+        scale=[0.9, 1.1],
         shift_frac=0.03,
-        brightness=0,
-        contrast=(1, 1),
-        noise_std=0,
-        blur_sigma_px=(0, 0),
+        brightness=0.0,
+        contrast=[1, 1],
+        noise_std=0.0,
+        blur_sigma_px=[0, 0],
     )
     for seed in range(5):
         _check(p, seed)
@@ -55,7 +56,7 @@ def test_no_default_augmentation_renames_a_corner():
     """Under the default augmentation's geometry, corner k's label follows corner k's
     dot, and the corners keep their cyclic order TL -> TR -> BR -> BL (the signed area
     keeps its sign): rotations turn the unit, nothing mirrors it."""
-    p = AugmentParams(noise_std=0, blur_sigma_px=(0, 0), brightness=0, contrast=(1, 1))
+    p = AugmentConfig(noise_std=0.0, blur_sigma_px=[0, 0], brightness=0.0, contrast=[1, 1])
     assert not p.flip
     sign = np.sign(_signed_area(KP[0, :, :2].numpy()))
     for seed in range(10):

@@ -148,6 +148,15 @@ def test_eval_reports_the_issue_keys_and_draws_the_worst(tiny, tmp_path, capsys)
         assert key in result
     assert set(result["pckm"]) == {"0.005", "0.01", "0.02", "0.05"}
     assert result["n_images"] == 4 and gallery.stat().st_size > 0
+    # The same network exported to ONNX scores the same in onnxruntime.
+    onnx_file = tmp_path / "m.onnx"
+    assert mixline(["export", "--checkpoint", str(out / "last.pt"), "--out", str(onnx_file)]) == 0
+    capsys.readouterr()
+    assert mixline(["eval", "--model", str(onnx_file), "--data", str(tiny)]) == 0
+    result_onnx = json.loads(capsys.readouterr().out)
+    assert result_onnx["pckm"] == result["pckm"] and result_onnx["miss_rate"] == result["miss_rate"]
+    if result["median_error_px"] is not None:
+        assert abs(result_onnx["median_error_px"] - result["median_error_px"]) < 1e-3
     bad = tmp_path / "bad.pt"
     bad.write_bytes(b"not a checkpoint")
     assert mixline(["eval", "--model", str(bad), "--data", str(tiny)]) == 2

@@ -12,29 +12,18 @@ Photometric: brightness, contrast, Gaussian noise and blur.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 
 import kornia
 import torch
+
+from train.config import AugmentConfig
 
 #: Which label each corner takes under a horizontal flip: TL <-> TR, BR <-> BL.
 FLIP_ORDER = [1, 0, 3, 2]
 
 
-@dataclass(frozen=True)
-class AugmentParams:
-    rotation_deg: float = 180.0
-    scale: tuple[float, float] = (0.9, 1.1)
-    shift_frac: float = 0.05
-    brightness: float = 0.1
-    contrast: tuple[float, float] = (0.75, 1.25)
-    noise_std: float = 0.02
-    blur_sigma_px: tuple[float, float] = (0.0, 1.0)
-    flip: bool = False
-
-
 def affine_matrices(
-    batch: int, width: int, height: int, p: AugmentParams, gen: torch.Generator
+    batch: int, width: int, height: int, p: AugmentConfig, gen: torch.Generator
 ) -> torch.Tensor:
     """(B, 2, 3) random similarity transforms about the image centre, pixels -> pixels."""
     u = torch.rand(batch, 4, generator=gen, dtype=torch.float64)
@@ -68,7 +57,7 @@ def hflip(images: torch.Tensor, kp: torch.Tensor) -> tuple[torch.Tensor, torch.T
 
 
 def augment(
-    images: torch.Tensor, keypoints: torch.Tensor, p: AugmentParams, gen: torch.Generator
+    images: torch.Tensor, keypoints: torch.Tensor, p: AugmentConfig, gen: torch.Generator
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """images (B, 1, H, W) in [0, 1], keypoints (B, 4, 3) -> augmented copies."""
     B, _, H, W = images.shape

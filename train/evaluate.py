@@ -6,11 +6,14 @@ Decoding is inference.decode's (3x3 NMS, the 0.8 threshold, sub-pixel peak).
 from __future__ import annotations
 
 import time
+from pathlib import Path
 
 import numpy as np
 import torch
 
 from inference.decode import THRESHOLD, decode
+from inference.network import OnnxNetwork
+from models.checkpoint import load_checkpoint
 from models.corner_net import pad_to
 from models.losses import CornerLoss
 from train.data import CocoCorners, collate
@@ -21,8 +24,8 @@ from train.metrics import THRESHOLDS, corner_errors, pck_ap, reference_lengths
 def predict(model: torch.nn.Module, images: torch.Tensor) -> tuple[dict, np.ndarray, np.ndarray]:
     """images (B, 1, H, W) -> (raw outputs, uv_px (B, 4, 2), found (B, 4))."""
     out = model(pad_to(images))
-    offsets = out["offsets"].numpy() if out["offsets"] is not None else None
-    peaks = decode(out["heatmaps"].numpy(), offsets, out["stride"], THRESHOLD)
+    offsets = np.asarray(out["offsets"]) if out["offsets"] is not None else None
+    peaks = decode(np.asarray(out["heatmaps"]), offsets, out["stride"], THRESHOLD)
     return out, peaks.uv_px, peaks.found
 
 
@@ -91,20 +94,7 @@ class TorchRunner:
     """A checkpoint (train/train.py's) as a network: images (B, 1, H, W) -> outputs."""
 
     def __init__(self, path) -> None:
-        from models.corner_net import build_model
-
-        try:
-            ckpt = torch.load(path, map_location="cpu", weights_only=False)
-        except Exception as exc:  # torch raises pickle's, zip's or its own errors
-            raise ValueError(f"{path} is not a checkpoint ({type(exc).__name__})") from None
-        try:
-            m = ckpt["config"]["model"]
-            self.model = build_model(m["name"], width=m["width"])
-            self.model.load_state_dict(ckpt["model"])
-        except (KeyError, TypeError, RuntimeError) as exc:
-            raise ValueError(f"{path} is not a corner-network checkpoint ({exc})") from None
-        self.model.eval()
-        self.config = ckpt["config"]
+        self.model, self.config = load_checkpoint(path)
 
     def __call__(self, images: torch.Tensor) -> dict:
         with torch.no_grad():
@@ -114,15 +104,11 @@ class TorchRunner:
         return self
 
 
-def load_runner(path):
-    """A checkpoint (.pt) or an exported network (.onnx) ready for evaluate()."""
-    from pathlib import Path
-
-    path = Path(path)
-    if not path.is_file():
-        raise ValueError(f"no model file {path}")
-    if path.suffix == ".onnx":
-        raise ValueError("evaluating ONNX files comes with `mixline export` (issue 5)")
+def load_runner(path, threads: int = 0):
+    """A checkpoint (.pt) or an exported network (.onnx) ready for evaluate();
+    ValueError (CheckpointError, ExportError) naming the file if it is neither."""
+    if Path(path).suffix.lower() == ".onnx":
+        return OnnxNetwork(path, threads=threads)
     return TorchRunner(path)
 
 

@@ -33,8 +33,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))  # run as a scri
 from mixline.progress import Progress
 from mixline.yamlio import ConfigError
 from models.corner_net import build_model, pad_to
-from models.losses import CornerLoss
-from train.augment import AugmentParams, augment
+from models.losses import CornerLoss, positive_mask
+from train.augment import augment
 from train.config import TrainConfig, load_train_config
 from train.curves import plot_curves
 from train.data import CocoCorners, DataError, collate, mixed_sampler
@@ -87,9 +87,7 @@ def _distributed() -> tuple[int, int]:
 
 def count_positives(kp: torch.Tensor, size_cells: tuple[int, int], stride: int) -> torch.Tensor:
     """Visible corners that get a heatmap target (inside the output map)."""
-    from models.losses import corner_targets
-
-    return corner_targets(kp, size_cells, stride, 1.0)[3].sum()
+    return positive_mask(kp, size_cells, stride).sum()
 
 
 def train(cfg: TrainConfig, resume: bool = False) -> dict:
@@ -125,17 +123,6 @@ def train(cfg: TrainConfig, resume: bool = False) -> dict:
     sched = torch.optim.lr_scheduler.ReduceLROnPlateau(
         opt, factor=cfg.optim.plateau_factor, patience=cfg.optim.plateau_patience
     )
-    a = cfg.augment
-    aug = AugmentParams(
-        a.rotation_deg,
-        tuple(a.scale),
-        a.shift_frac,
-        a.brightness,
-        tuple(a.contrast),
-        a.noise_std,
-        tuple(a.blur_sigma_px),
-        a.flip,
-    )
 
     start_epoch, best = 0, -1.0
     if resume:
@@ -170,7 +157,7 @@ def train(cfg: TrainConfig, resume: bool = False) -> dict:
             stream=None if rank == 0 else open(os.devnull, "w"),
         )
         for images, kp in loader:
-            images, kp = augment(images, kp, aug, gen)  # the same on every process
+            images, kp = augment(images, kp, cfg.augment, gen)  # the same on every process
             images = pad_to(images)
             cells = (images.shape[-2] // model.stride, images.shape[-1] // model.stride)
             n_pos = count_positives(kp, cells, model.stride)  # of the whole batch
