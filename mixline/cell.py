@@ -69,6 +69,20 @@ class TargetSolution:
     reachable: bool
     reason: str = ""
 
+    def to_json(self) -> dict:
+        """Plain JSON types: name, T_base_robot, xyz_mm, rpy_deg (the paper's Rz, Ry, Rx),
+        joints_deg (or None), reachable, and reason when it is not."""
+        xyz, rpy = se3.xyz_rpy_deg_from_T(self.T_base_robot)
+        return {
+            "name": self.name,
+            "T_base_robot": self.T_base_robot.tolist(),
+            "xyz_mm": xyz.tolist(),
+            "rpy_deg": rpy.tolist(),
+            "joints_deg": None if self.joints_rad is None else np.degrees(self.joints_rad).tolist(),
+            "reachable": self.reachable,
+            **({} if self.reachable else {"reason": self.reason}),
+        }
+
 
 def T_eih_object(T_eih_target: np.ndarray, T_object_target: np.ndarray) -> np.ndarray:
     """Where the product must sit in the inspection camera (4, 4), mm (paper eq. 3)."""

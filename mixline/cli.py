@@ -27,7 +27,7 @@ from typing import Any, NoReturn
 import numpy as np
 
 from mixline import se3
-from mixline.cell import Cell, T_belt_object_on_belt, TargetSolution, product_targets
+from mixline.cell import Cell, T_belt_object_on_belt, product_targets
 from mixline.config import CONFIG_DIR, Catalogue, load_catalogue
 from mixline.identify import check_distinguishable, identify
 from mixline.yamlio import ConfigError
@@ -122,17 +122,6 @@ def _pose_json(T: np.ndarray) -> dict:
     return {"xyz_mm": xyz, "rpy_deg": rpy}
 
 
-def _target_json(sol: TargetSolution) -> dict:
-    return {
-        "name": sol.name,
-        "T_base_robot": sol.T_base_robot,
-        **_pose_json(sol.T_base_robot),
-        "joints_deg": None if sol.joints_rad is None else np.degrees(sol.joints_rad),
-        "reachable": sol.reachable,
-        **({} if sol.reachable else {"reason": sol.reason}),
-    }
-
-
 # -- commands ---------------------------------------------------------------------------
 
 
@@ -172,7 +161,7 @@ def cmd_targets(args: argparse.Namespace, cell: Cell, catalogue: Catalogue) -> d
     data = _read_json(args.object_pose_json, "--object-pose-json")
     T_eth_object = _pose_from_json(data, "T_eth_object", "--object-pose-json")
     sols = product_targets(cell, product, T_eth_object)
-    return {"product": product.name, "targets": [_target_json(s) for s in sols]}
+    return {"product": product.name, "targets": [s.to_json() for s in sols]}
 
 
 def cmd_cycle(args: argparse.Namespace, cell: Cell, catalogue: Catalogue) -> dict:
@@ -189,7 +178,7 @@ def cmd_cycle(args: argparse.Namespace, cell: Cell, catalogue: Catalogue) -> dic
         "T_eth_object": T_eth_object,
         "corners_uv_px": uv,
         "corners_in_image": bool(np.all(cell.guidance.in_image(uv))),
-        "targets": [_target_json(s) for s in sols],
+        "targets": [s.to_json() for s in sols],
     }
 
 

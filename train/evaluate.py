@@ -96,9 +96,10 @@ class TorchRunner:
     def __init__(self, path) -> None:
         self.model, self.config = load_checkpoint(path)
 
-    def __call__(self, images: torch.Tensor) -> dict:
+    def __call__(self, images) -> dict:
+        """images: (B, 1, H, W) float32, a tensor or a numpy array."""
         with torch.no_grad():
-            return self.model(images)
+            return self.model(torch.as_tensor(images))
 
     def eval(self):  # evaluate() calls model.eval()
         return self

@@ -1,0 +1,12 @@
+# The locate pipeline (mixline locate, the service): a guidance image in, targets out.
+# Paths are relative to this file.
+model: ../models/reference/model.onnx   # the corner network (mixline export writes one)
+threads: 0                # onnxruntime's threads (0: one per core)
+working_width_px: 648     # the network's input: the guidance image resized to this width
+# 1-sigma of a corner at the working resolution, for the targets' uncertainty
+# (the reference model's median error on held-out images, see the README).
+corner_sigma_px: 0.5
+pose: auto                # auto, pnp (the paper's, 6-DoF) or plane (on the belt, x, y, yaw)
+max_tilt_deg: 2.0         # a unit tilted more is not seated flat: no targets
+size_tolerance_mm: 15.0   # the top plate as measured vs the product type's width and depth
+min_corners: 2            # fewer found: no targets (the plane pose needs 2)

@@ -1,0 +1,324 @@
+"""The locate pipeline: a guidance image in, the unit's pose and gripper targets out.
+
+Image: a numpy array from the guidance camera, grey (H, W) or (H, W, 1), or OpenCV's
+BGR (H, W, 3) / BGRA (H, W, 4); uint8, uint16, or float in [0, 1]. It must show the
+calibrated camera's whole field at some scale (the full 2592 x 1944 sensor, or the
+same resampled, as the synthetic images at 648 x 486).
+
+Steps: grey -> resize to the network's working width -> zero pad to a multiple of 16 ->
+network (onnxruntime or PyTorch) -> decode (inference.decode: 3x3 NMS, the 0.8
+threshold, sub-pixel peak) -> corners mapped back to the image's pixels exactly
+(u = (u_work + 0.5) / r - 0.5 for a resize by r) -> undistorted with the camera model
+-> checks -> pose (inference.pose) -> targets (cell.md's chain) with their 1-sigma.
+
+Nothing is sent when the unit is not certain: too few corners, a quadrilateral that is
+not convex or not in TL, TR, BR, BL order, a unit that is not seated flat, or a top
+plate whose size does not match the product type give ``located = False`` and a
+``reason`` that names what is wrong.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Annotated, Any, Literal
+
+import cv2
+import numpy as np
+from pydantic import Field
+
+from inference.decode import THRESHOLD, decode
+from inference.pose import (
+    PoseError,
+    PoseEstimate,
+    plane_pose,
+    plate_size_mm,
+    pnp,
+    propagate,
+    tilt_rad,
+)
+from mixline import se3
+from mixline.camera import Camera, scaled_camera, undistort_pixels
+from mixline.cell import Cell, gripper_pose, product_targets
+from mixline.config import CONFIG_DIR, Product, Strict, load_model
+from models.corner_net import MULTIPLE
+
+CORNER_NAMES = ("TL", "TR", "BR", "BL")
+#: Narrower images hold too few pixels per unit to find corners in.
+MIN_WIDTH_PX = 64
+REPO = Path(__file__).resolve().parent.parent
+
+
+class LocateInputError(ValueError):
+    """An image the pipeline cannot take (empty, wrong shape or type, wrong size)."""
+
+
+class LocateConfig(Strict):
+    """configs/locate.yaml (see there)."""
+
+    model: str = "../models/reference/model.onnx"
+    threads: Annotated[int, Field(ge=0)] = 0
+    working_width_px: Annotated[int, Field(ge=32)] = 648
+    corner_sigma_px: Annotated[float, Field(gt=0)] = 0.5
+    pose: Literal["auto", "pnp", "plane"] = "auto"
+    max_tilt_deg: Annotated[float, Field(gt=0)] = 2.0
+    size_tolerance_mm: Annotated[float, Field(gt=0)] = 15.0
+    min_corners: Annotated[int, Field(ge=2, le=4)] = 2
+
+
+def load_locate_config(path: Path | str = CONFIG_DIR / "locate.yaml") -> tuple[LocateConfig, Path]:
+    """The config and the model file it names (relative paths: to the config's folder)."""
+    cfg = load_model(LocateConfig, path)
+    model = Path(cfg.model)
+    return cfg, model if model.is_absolute() else (Path(path).parent / model).resolve()
+
+
+def as_grey(image: Any) -> np.ndarray:
+    """Any accepted image (module docstring) -> (H, W) float32 in [0, 1]."""
+    if not isinstance(image, np.ndarray):
+        raise LocateInputError(f"the image must be a numpy array, got {type(image).__name__}")
+    if image.size == 0:
+        raise LocateInputError("the image is empty")
+    if image.ndim == 3 and image.shape[2] == 1:
+        image = image[..., 0]
+    if image.ndim == 3 and image.shape[2] in (3, 4):
+        code = cv2.COLOR_BGR2GRAY if image.shape[2] == 3 else cv2.COLOR_BGRA2GRAY
+        if image.dtype == np.float64:
+            image = image.astype(np.float32)
+        image = cv2.cvtColor(image, code)
+    if image.ndim != 2:
+        raise LocateInputError(f"the image must be grey, BGR or BGRA, got shape {image.shape}")
+    if image.dtype == np.uint8:
+        return image.astype(np.float32) / 255.0
+    if image.dtype == np.uint16:
+        return image.astype(np.float32) / 65535.0
+    if image.dtype in (np.float32, np.float64):
+        if not np.all(np.isfinite(image)) or image.min() < 0 or image.max() > 1:
+            raise LocateInputError("a float image must hold finite values in [0, 1]")
+        return image.astype(np.float32)
+    raise LocateInputError(f"unsupported pixel type {image.dtype} (uint8, uint16, float)")
+
+
+def image_camera(camera: Camera, width_px: int, height_px: int) -> Camera:
+    """The calibrated camera at the image's size: the same field at scale width / width."""
+    if width_px < MIN_WIDTH_PX:
+        raise LocateInputError(
+            f"a {width_px} x {height_px} image is too small (at least {MIN_WIDTH_PX} px wide)"
+        )
+    scale = width_px / camera.width_px
+    if abs(camera.height_px * scale - height_px) > 0.5 or scale > 1:
+        raise LocateInputError(
+            f"a {width_px} x {height_px} image is not the guidance camera's "
+            f"{camera.width_px} x {camera.height_px} field at any scale up to 1"
+        )
+    try:
+        return scaled_camera(camera, scale)
+    except ValueError as exc:
+        raise LocateInputError(f"image size {width_px} x {height_px}: {exc}") from None
+
+
+@dataclass
+class Location:
+    """The plain result of one image (see to_json for the schema's keys).
+
+    uv_px (4, 2): the corners in the image's (distorted) pixels; score (4,); found (4,).
+    T_eth_object (4, 4) mm or None. poses: every pose computed, by method.
+    """
+
+    located: bool
+    reason: str
+    product: str
+    uv_px: np.ndarray
+    score: np.ndarray
+    found: np.ndarray
+    T_eth_object: np.ndarray | None = None
+    pose_method: str | None = None
+    reprojection_error_px: float | None = None
+    poses: dict[str, PoseEstimate] = field(default_factory=dict)
+    tilt_deg: float | None = None
+    plate_size_mm: np.ndarray | None = None
+    targets: list[dict] = field(default_factory=list)
+    timing_ms: dict[str, float] = field(default_factory=dict)
+
+    def to_json(self) -> dict:
+        """The result as plain JSON types (README: the locate schema)."""
+        corners = [
+            {
+                "name": n,
+                "uv_px": self.uv_px[k].tolist(),
+                "score": float(self.score[k]),
+                "found": bool(self.found[k]),
+            }
+            for k, n in enumerate(CORNER_NAMES)
+        ]
+        poses = {
+            m: {
+                "T_eth_object": p.T_eth_object.tolist(),
+                "reprojection_error_px": p.reprojection_error_px,
+                "corners": [CORNER_NAMES[k] for k in p.corners],
+            }
+            for m, p in self.poses.items()
+        }
+        return {
+            "located": self.located,
+            "reason": self.reason,
+            "product": self.product,
+            "corners": corners,
+            "T_eth_object": None if self.T_eth_object is None else self.T_eth_object.tolist(),
+            "pose_method": self.pose_method,
+            "reprojection_error_px": self.reprojection_error_px,
+            "tilt_deg": self.tilt_deg,
+            "plate_size_mm": None if self.plate_size_mm is None else self.plate_size_mm.tolist(),
+            "poses": poses,
+            "targets": self.targets,
+            "timing_ms": self.timing_ms,
+        }
+
+
+def quad_problem(uv_px: np.ndarray) -> str:
+    """ "" if TL, TR, BR, BL (4, 2) image pixels (v down) form a convex quadrilateral in
+    that turning order, else what is wrong with it."""
+    p = np.asarray(uv_px, float)
+    e = np.roll(p, -1, axis=0) - p
+    cross = e[:, 0] * np.roll(e, -1, axis=0)[:, 1] - e[:, 1] * np.roll(e, -1, axis=0)[:, 0]
+    if np.all(cross < 0):
+        return "the corners run the wrong way round (TL, TR, BR, BL mirrored)"
+    if not np.all(cross > 0):
+        bad = [CORNER_NAMES[(k + 1) % 4] for k in np.flatnonzero(cross <= 0)]
+        return f"the corners do not form a convex quadrilateral (at {', '.join(bad)})"
+    return ""
+
+
+class Locator:
+    """The locate pipeline for one cell (module docstring).
+
+    network: a callable (B, 1, H, W) float32 -> {"heatmaps", "offsets", "stride"}, such
+    as inference.network.OnnxNetwork or a PyTorch CornerNet.
+    """
+
+    def __init__(self, cell: Cell, network, config: LocateConfig | None = None) -> None:
+        self.cell = cell
+        self.network = network
+        self.config = config = config or LocateConfig()
+        self.T_eth_belt = se3.compose(se3.invert(cell.T_base_eth), cell.T_base_belt)
+        scale = config.working_width_px / cell.guidance.width_px
+        self.working_hw = (round(cell.guidance.height_px * scale), config.working_width_px)
+
+    def corners(self, image: Any) -> tuple[np.ndarray, np.ndarray, Camera, float, dict]:
+        """Corners of one image: (uv_px (4, 2) image pixels, score (4,), the image's
+        camera, the resize factor r, timing in ms)."""
+        t0 = time.perf_counter()
+        grey = as_grey(image)
+        h, w = grey.shape
+        camera = image_camera(self.cell.guidance, w, h)
+        wh, ww = self.working_hw
+        if (h, w) != (wh, ww):
+            interp = cv2.INTER_AREA if w > ww else cv2.INTER_LINEAR
+            grey = cv2.resize(grey, (ww, wh), interpolation=interp)
+        x = np.pad(grey, ((0, (-wh) % MULTIPLE), (0, (-ww) % MULTIPLE)))[None, None]
+        t1 = time.perf_counter()
+        out = self.network(x)
+        t2 = time.perf_counter()
+        heat = np.asarray(out["heatmaps"])
+        offsets = None if out["offsets"] is None else np.asarray(out["offsets"])
+        peaks = decode(heat, offsets, out["stride"], THRESHOLD)
+        r = np.array([ww / w, wh / h])
+        uv = (peaks.uv_px[0] + 0.5) / r - 0.5
+        t3 = time.perf_counter()
+        timing = {"preprocess": t1 - t0, "network": t2 - t1, "decode": t3 - t2}
+        return uv, peaks.score[0], camera, float(r[0]), {k: 1000 * v for k, v in timing.items()}
+
+    def locate(self, image: Any, product: Product) -> Location:
+        """The unit of type ``product`` in ``image``: a Location (never raises for what
+        the image shows; LocateInputError for an image it cannot take)."""
+        t_start = time.perf_counter()
+        uv, score, camera, r, timing = self.corners(image)
+        found = score > THRESHOLD
+        loc = Location(False, "", product.name, uv, score, found, timing_ms=timing)
+        t0 = time.perf_counter()
+        self._pose(loc, camera, r, product)
+        timing["pose"] = 1000 * (time.perf_counter() - t0)
+        if loc.located:
+            t0 = time.perf_counter()
+            self._targets(loc, product)
+            timing["targets"] = 1000 * (time.perf_counter() - t0)
+        timing["total"] = 1000 * (time.perf_counter() - t_start)
+        return loc
+
+    def _pose(self, loc: Location, camera: Camera, r: float, product: Product) -> None:
+        cfg = self.config
+        seen = [k for k in range(4) if loc.found[k]]
+        missing = [CORNER_NAMES[k] for k in range(4) if not loc.found[k]]
+        if len(seen) == 0:
+            loc.reason = "no unit: no corner found"
+            return
+        need = 4 if cfg.pose == "pnp" else cfg.min_corners
+        if len(seen) < need:
+            loc.reason = f"corners not found: {', '.join(missing)}"
+            return
+        ideal = undistort_pixels(loc.uv_px, camera.K, camera.dist)
+        if len(seen) == 4 and (problem := quad_problem(ideal)):
+            loc.reason = problem
+            return
+        obj = product.top_plate_corners_mm
+        sigma = cfg.corner_sigma_px / r  # in the image's pixels
+        height = product.height_mm
+        try:
+            if len(seen) == 4:
+                loc.poses["pnp"] = pnp(obj, ideal, camera.K, sigma)
+                loc.plate_size_mm = plate_size_mm(ideal, camera.K, self.T_eth_belt, height)
+            if cfg.pose != "pnp":
+                loc.poses["plane"] = plane_pose(
+                    obj[seen], ideal[seen], camera.K, self.T_eth_belt, height, sigma, tuple(seen)
+                )
+        except PoseError as exc:
+            loc.reason = str(exc)
+            return
+        if "pnp" in loc.poses:
+            loc.tilt_deg = float(
+                np.degrees(tilt_rad(loc.poses["pnp"].T_eth_object, self.T_eth_belt))
+            )
+            if loc.tilt_deg > cfg.max_tilt_deg:
+                loc.reason = (
+                    f"not seated flat: tilted {loc.tilt_deg:.1f} deg (limit {cfg.max_tilt_deg:g})"
+                )
+                return
+            size = loc.plate_size_mm
+            nominal = np.array([product.width_mm, product.depth_mm])
+            if np.any(np.abs(size - nominal) > cfg.size_tolerance_mm):
+                loc.reason = (
+                    f"the top plate measures {size[0]:.0f} x {size[1]:.0f} mm, {product.name} "
+                    f"is {nominal[0]:g} x {nominal[1]:g} mm: another type or a wrong label?"
+                )
+                return
+        method = "plane" if cfg.pose in ("auto", "plane") else "pnp"
+        chosen = loc.poses[method]
+        loc.located = True
+        loc.pose_method = method
+        loc.T_eth_object = chosen.T_eth_object
+        loc.reprojection_error_px = chosen.reprojection_error_px
+        if missing:
+            loc.reason = f"from {len(seen)} corners ({', '.join(missing)} not found)"
+
+    def _targets(self, loc: Location, product: Product) -> None:
+        cell = self.cell
+        cov = loc.poses[loc.pose_method].cov_delta
+        for sol, target in zip(
+            product_targets(cell, product, loc.T_eth_object), product.targets, strict=True
+        ):
+
+            def chain(T, target=target):
+                return gripper_pose(
+                    cell.T_base_eth,
+                    T,
+                    target.T_object_target.T,
+                    target.T_eih_target.T,
+                    cell.T_robot_eih,
+                )
+
+            s_xyz, s_rpy = propagate(chain, loc.T_eth_object, cov)
+            loc.targets.append(
+                sol.to_json()
+                | {"sigma_xyz_mm": s_xyz.tolist(), "sigma_rpy_deg": np.degrees(s_rpy).tolist()}
+            )

@@ -1,0 +1,168 @@
+"""The locate pipeline around the network: input checks, coordinate mapping, checks,
+pose choice and targets, with a stand-in network whose peaks are placed by hand."""
+
+import numpy as np
+import pytest
+
+from inference.locator import (
+    LocateConfig,
+    LocateInputError,
+    Locator,
+    as_grey,
+    image_camera,
+    quad_problem,
+)
+from mixline import se3
+from mixline.camera import scaled_camera
+from mixline.cell import Cell, T_belt_object_on_belt
+from mixline.config import load_catalogue
+from models.losses import to_cells
+
+CELL = Cell.load()
+CATALOGUE = load_catalogue()
+LARGE = CATALOGUE.get("large-955")
+T_ETH_BELT = se3.compose(se3.invert(CELL.T_base_eth), CELL.T_base_belt)
+WORK = scaled_camera(CELL.guidance, 0.25)  # 648 x 486
+
+
+class PeaksAt:
+    """A stride-4 network whose heatmaps peak exactly at given working-resolution
+    pixels (None: that corner is not seen)."""
+
+    stride = 4
+
+    def __init__(self, uv_px):
+        self.uv_px = uv_px
+        self.calls = []
+
+    def __call__(self, x):
+        self.calls.append(x.shape)
+        b, _, h, w = x.shape
+        heat = np.full((b, 4, h // 4, w // 4), 0.01, np.float32)
+        off = np.zeros((b, 8, h // 4, w // 4), np.float32)
+        for k, uv in enumerate(self.uv_px):
+            if uv is None:
+                continue
+            xy = to_cells(np.asarray(uv, float), 4)
+            cell = np.floor(xy + 0.5).astype(int)
+            heat[:, k, cell[1], cell[0]] = 0.97
+            off[:, 2 * k : 2 * k + 2, cell[1], cell[0]] = xy - cell
+        return {"heatmaps": heat, "offsets": off, "stride": 4}
+
+
+def _unit(product=LARGE, xy=(150.0, -120.0), yaw_deg=28.0, tilt_deg=0.0):
+    T = T_belt_object_on_belt(product, np.array(xy), np.radians(yaw_deg))
+    if tilt_deg:
+        T = T @ se3.make_T(se3.Rx(np.radians(tilt_deg)), [0, 0, 0])
+    return se3.compose(T_ETH_BELT, T)
+
+
+def _seen(T, product=LARGE, camera=WORK):
+    """The corners' distorted pixels in ``camera`` for the unit at T (all in the image)."""
+    uv = camera.project(se3.transform_points(T, product.top_plate_corners_mm))
+    assert np.all(camera.in_image(uv, margin_px=4)), "test placement leaves the image"
+    return uv
+
+
+def _blank(camera=WORK):
+    return np.zeros((camera.height_px, camera.width_px), np.uint8)
+
+
+def test_grey_conversion_of_the_accepted_formats():
+    g = np.full((4, 6), 51, np.uint8)
+    np.testing.assert_allclose(as_grey(g), 0.2, atol=1e-7)
+    np.testing.assert_allclose(as_grey(g[..., None]), 0.2, atol=1e-7)
+    bgr = np.zeros((4, 6, 3), np.uint8)
+    bgr[..., 1] = 255  # pure green: 0.587 of white (ITU-R BT.601, OpenCV's weights)
+    np.testing.assert_allclose(as_grey(bgr), 150 / 255, atol=1e-7)  # round(0.587 * 255)
+    assert as_grey(np.dstack([bgr, np.zeros((4, 6), np.uint8)])).shape == (4, 6)
+    np.testing.assert_allclose(as_grey(np.full((2, 2), 65535, np.uint16)), 1.0)
+    for bad, match in [
+        (np.zeros((0, 5), np.uint8), "empty"),
+        (np.zeros((4, 6, 2), np.uint8), "grey, BGR or BGRA"),
+        (np.zeros((4, 6), bool), "pixel type"),
+        (np.full((4, 6), 2.0), r"\[0, 1\]"),
+        ([[0, 1]], "numpy array"),
+    ]:
+        with pytest.raises(LocateInputError, match=match):
+            as_grey(bad)
+
+
+def test_image_camera_scales_the_calibration_or_refuses():
+    cam = image_camera(CELL.guidance, 648, 486)
+    np.testing.assert_allclose(cam.K, WORK.K)
+    # the synthetic images' own K, worked out by hand: (1291.3 + 0.5) / 4 - 0.5
+    assert cam.K[0, 2] == pytest.approx(322.45)
+    assert image_camera(CELL.guidance, 640, 480).width_px == 640  # 4:3 as well
+    for w, h in [(640, 500), (5184, 3888)]:
+        with pytest.raises(LocateInputError, match="field at any scale"):
+            image_camera(CELL.guidance, w, h)
+    with pytest.raises(LocateInputError, match="too small"):
+        image_camera(CELL.guidance, 1, 1)
+
+
+def test_quadrilateral_checks():
+    square = np.array([[0.0, 0.0], [10.0, 0.0], [10.0, 10.0], [0.0, 10.0]])  # TL TR BR BL, v down
+    assert quad_problem(square) == ""
+    assert "wrong way" in quad_problem(square[::-1])
+    assert "convex" in quad_problem(square[[0, 1, 3, 2]])
+
+
+@pytest.mark.parametrize("pose", ["pnp", "plane"])
+def test_exact_peaks_give_the_pose_and_targets(pose):
+    T = _unit()
+    net = PeaksAt(_seen(T))
+    loc = Locator(CELL, net, LocateConfig(pose=pose)).locate(_blank(), LARGE)
+    assert loc.located and loc.reason == "" and loc.pose_method == pose
+    assert net.calls == [(1, 1, 496, 656)]  # padded to multiples of 16
+    np.testing.assert_allclose(loc.uv_px, _seen(T), atol=1e-3)
+    d_mm, a_rad = se3.pose_difference(loc.T_eth_object, T)
+    assert d_mm < 0.05 and a_rad < 1e-4
+    assert loc.tilt_deg < 0.01
+    np.testing.assert_allclose(loc.plate_size_mm, [LARGE.width_mm, LARGE.depth_mm], atol=0.05)
+    assert [t["name"] for t in loc.targets] == LARGE.target_names
+    for t in loc.targets:
+        assert all(s > 0 for s in t["sigma_xyz_mm"]) and len(t["sigma_rpy_deg"]) == 3
+    out = loc.to_json()
+    assert out["corners"][0]["name"] == "TL" and set(out["timing_ms"]) >= {"network", "total"}
+
+
+def test_full_resolution_image_maps_back_exactly():
+    """A 2592 x 1944 image is shrunk to 648 x 486 for the network; the corners come back
+    in full-resolution pixels: u = (u_work + 0.5) * 4 - 0.5."""
+    T = _unit(xy=(-60.0, -40.0), yaw_deg=200.0)
+    uv_work = _seen(T)
+    loc = Locator(CELL, PeaksAt(uv_work)).locate(_blank(CELL.guidance), LARGE)
+    np.testing.assert_allclose(loc.uv_px, (uv_work + 0.5) * 4 - 0.5, atol=4e-3)
+    np.testing.assert_allclose(loc.uv_px, _seen(T, camera=CELL.guidance), atol=4e-3)
+    assert loc.located and se3.pose_difference(loc.T_eth_object, T)[0] < 0.05
+
+
+def test_missing_corners():
+    T = _unit()
+    uv = list(_seen(T))
+    uv[3] = None
+    plane = Locator(CELL, PeaksAt(uv), LocateConfig(pose="auto")).locate(_blank(), LARGE)
+    assert plane.located and plane.pose_method == "plane" and "BL not found" in plane.reason
+    assert se3.pose_difference(plane.T_eth_object, T)[0] < 0.05
+    strict = Locator(CELL, PeaksAt(uv), LocateConfig(pose="pnp")).locate(_blank(), LARGE)
+    assert not strict.located and strict.reason == "corners not found: BL"
+    assert strict.targets == []
+    none = Locator(CELL, PeaksAt([None] * 4)).locate(_blank(), LARGE)
+    assert not none.located and none.reason.startswith("no unit") and none.targets == []
+
+
+def test_a_wrong_type_or_a_tilted_unit_gets_no_targets():
+    compact = CATALOGUE.get("compact-700")
+    wrong = Locator(CELL, PeaksAt(_seen(_unit()))).locate(_blank(), compact)
+    assert not wrong.located and "measures" in wrong.reason and "compact-700" in wrong.reason
+    tilted = _unit(tilt_deg=4.0)
+    loc = Locator(CELL, PeaksAt(_seen(tilted))).locate(_blank(), LARGE)
+    assert not loc.located and loc.reason.startswith("not seated flat")
+    assert loc.tilt_deg == pytest.approx(4.0, abs=0.05) and loc.targets == []
+
+
+def test_mirrored_corners_are_refused():
+    uv = _seen(_unit())[[1, 0, 3, 2]]  # TL <-> TR, BR <-> BL: a mirror image
+    loc = Locator(CELL, PeaksAt(uv)).locate(_blank(), LARGE)
+    assert not loc.located and "wrong way" in loc.reason
