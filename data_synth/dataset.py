@@ -30,8 +30,10 @@ import cv2
 import numpy as np
 
 from data_synth.config import SynthSetup
-from data_synth.scene import KEYPOINTS, Synthesizer
+from data_synth.scene import Synthesizer
 from mixline import se3
+from mixline.config import KEYPOINTS
+from mixline.fileio import atomic_write_bytes, atomic_write_json
 from mixline.progress import Progress
 
 FORMAT_VERSION = 1
@@ -51,20 +53,6 @@ class SynthError(RuntimeError):
 
 
 # -- small file helpers ---------------------------------------------------------------------
-
-
-def atomic_write_bytes(path: Path, data: bytes) -> None:
-    """Write ``data`` to ``path`` through a temporary file and a rename (never half a file)."""
-    tmp = path.with_name(f"{path.name}.tmp-{os.getpid()}")
-    with open(tmp, "wb") as f:
-        f.write(data)
-        f.flush()
-        os.fsync(f.fileno())  # on disk before the name points at it (power loss)
-    os.replace(tmp, path)
-
-
-def atomic_write_json(path: Path, obj: object) -> None:
-    atomic_write_bytes(path, (json.dumps(obj, separators=(",", ":")) + "\n").encode())
 
 
 def write_png(path: Path, image: np.ndarray) -> None:

@@ -25,7 +25,6 @@ from mixline.camera import Camera
 from mixline.cell import Cell, T_belt_object_on_belt
 from mixline.config import Product
 
-KEYPOINTS = ["top_left", "top_right", "bottom_right", "bottom_left"]
 #: A corner counts as occluded when something is this much nearer the camera than it.
 OCCLUSION_TOLERANCE_MM = 5.0
 BELT_HALF_WIDTH_MM = 620.0

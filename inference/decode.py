@@ -2,8 +2,11 @@
 
 Per heatmap: 3x3 non-maximum suppression, the highest surviving peak, kept as a corner
 if its score exceeds the threshold (0.8, the paper's), then refined below the cell:
-with the stride-4 network's offsets, or (without them) by fitting a parabola to the
-log of the 3x3 neighbourhood along each axis (exact for a Gaussian peak).
+with the stride-4 network's offsets, or (without them) from the log of the peak's two
+neighbours along each axis. For a Gaussian of known sigma (cells) the shift is exactly
+sigma^2 (ln right - ln left) / 2, whatever the centre's value (training forces the
+centre to 1, so a parabola through all three would be biased by up to 0.16 cell); with
+no sigma given, the parabola through the three (exact for a pure Gaussian).
 
 Pixels follow OpenCV (the centre of the top-left pixel is (0, 0)); a cell (i, j) at
 stride s has its centre at pixel ((j + 0.5) s - 0.5, (i + 0.5) s - 0.5).
@@ -15,6 +18,8 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
+
+from models.grid import to_pixels
 
 THRESHOLD = 0.8
 
@@ -38,6 +43,12 @@ def nms3x3(heatmap: np.ndarray) -> np.ndarray:
     return np.where(heatmap >= peak, heatmap, 0.0)
 
 
+def _gaussian_shift(left: float, right: float, sigma: float) -> float:
+    """Sub-cell shift of a Gaussian's peak of width sigma (cells) from its two neighbours."""
+    lo = np.log(np.clip([left, right], 1e-6, None))
+    return float(np.clip(sigma**2 * (lo[1] - lo[0]) / 2, -0.5, 0.5))
+
+
 def _parabola(left: float, centre: float, right: float) -> float:
     """Sub-cell shift of the peak of a Gaussian through three samples (log domain)."""
     lo = np.log(np.clip([left, centre, right], 1e-6, None))
@@ -47,14 +58,25 @@ def _parabola(left: float, centre: float, right: float) -> float:
     return float(np.clip(0.5 * (lo[0] - lo[2]) / denom, -0.5, 0.5))
 
 
+def _sub_cell(line: np.ndarray, i: int, n: int, sigma: float | None) -> float:
+    """Shift of the peak at index i of a line of n cells; line holds i - 1, i, i + 1."""
+    if not 0 < i < n - 1:
+        return 0.0  # at the border: no neighbour on one side
+    if sigma is not None:
+        return _gaussian_shift(line[0], line[2], sigma)
+    return _parabola(line[0], line[1], line[2])
+
+
 def decode(
     heatmaps: np.ndarray,
     offsets: np.ndarray | None,
     stride: int,
     threshold: float = THRESHOLD,
+    sigma_cells: float | None = None,
 ) -> Peaks:
     """heatmaps (B, 4, h, w) in (0, 1); offsets (B, 8, h, w) (x, y per corner, cells) or
-    None -> Peaks (module docstring)."""
+    None; sigma_cells: the targets' Gaussian width, for decoding without offsets ->
+    Peaks (module docstring)."""
     heatmaps = np.asarray(heatmaps, np.float32)
     if heatmaps.ndim != 4:
         raise ValueError(f"heatmaps must be (B, C, h, w), got {heatmaps.shape}")
@@ -69,15 +91,7 @@ def decode(
             if offsets is not None:
                 dx, dy = offsets[b, 2 * k, row, col], offsets[b, 2 * k + 1, row, col]
             else:
-                dx = (
-                    _parabola(hm[row, col - 1], hm[row, col], hm[row, col + 1])
-                    if 0 < col < w - 1
-                    else 0.0
-                )
-                dy = (
-                    _parabola(hm[row - 1, col], hm[row, col], hm[row + 1, col])
-                    if 0 < row < h - 1
-                    else 0.0
-                )
-            uv[b, k] = ((col + dx + 0.5) * stride - 0.5, (row + dy + 0.5) * stride - 0.5)
+                dx = _sub_cell(hm[row, col - 1 : col + 2], col, w, sigma_cells)
+                dy = _sub_cell(hm[row - 1 : row + 2, col], row, h, sigma_cells)
+            uv[b, k] = to_pixels(np.array([col + dx, row + dy]), stride)
     return Peaks(uv_px=uv, score=score, found=score > threshold)

@@ -17,6 +17,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from mixline.fileio import atomic_write_bytes
 from models.corner_net import MULTIPLE, CornerNet
 
 CORNER_ORDER = "TL,TR,BR,BL"
@@ -44,9 +45,18 @@ def output_names(model: CornerNet) -> list[str]:
     return ["heatmaps", "offsets"] if model.offset is not None else ["heatmaps"]
 
 
-def export_onnx(model: CornerNet, path: Path | str, size_hw: tuple[int, int], name: str) -> Path:
-    """Write ``model`` to ``path`` (atomically: nothing is left half-written), traced at
-    size_hw = (H, W) pixels, multiples of 16; returns the path."""
+def export_onnx(
+    model: CornerNet,
+    path: Path | str,
+    size_hw: tuple[int, int],
+    name: str,
+    sigma_cells: float | None = None,
+    check=None,
+) -> Path:
+    """Write ``model`` to ``path``, traced at size_hw = (H, W) pixels, multiples of 16;
+    returns the path. sigma_cells: the training targets' width, recorded for decoding a
+    network without offsets. check: called with the written file before it takes the
+    name ``path``; if it raises, ``path`` is left as it was. Nothing half-written stays."""
     import onnx
 
     h, w = size_hw
@@ -54,33 +64,38 @@ def export_onnx(model: CornerNet, path: Path | str, size_hw: tuple[int, int], na
         raise ExportError(f"export size {w}x{h} must be positive multiples of {MULTIPLE}")
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp")
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}.onnx")
     names = output_names(model)
     axes = {"image": {0: "batch", 2: "height", 3: "width"}}
     axes |= {n: {0: "batch", 2: "rows", 3: "cols"} for n in names}
     model = model.eval()
-    with warnings.catch_warnings():
-        # The TorchScript exporter: our graph has no control flow to lose, and the
-        # torch.export path needs onnxscript, which the field machines do not carry.
-        warnings.simplefilter("ignore")
-        torch.onnx.export(
-            ExportWrapper(model),
-            (torch.zeros(1, 1, h, w),),
-            str(tmp),
-            input_names=["image"],
-            output_names=names,
-            dynamic_axes=axes,
-            opset_version=17,
-            dynamo=False,
-        )
-    graph = onnx.load(str(tmp))
-    meta = {"mixline.stride": str(model.stride), "mixline.model": name}
-    meta |= {"mixline.corners": CORNER_ORDER, "mixline.export_hw": f"{h},{w}"}
-    onnx.helper.set_model_props(graph, meta)
-    onnx.save(graph, str(tmp))
-    with open(tmp, "rb") as f:
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
+    try:
+        with warnings.catch_warnings():
+            # The TorchScript exporter: our graph has no control flow to lose, and the
+            # torch.export path needs onnxscript, which the field machines do not carry.
+            warnings.simplefilter("ignore")
+            torch.onnx.export(
+                ExportWrapper(model),
+                (torch.zeros(1, 1, h, w),),
+                str(tmp),
+                input_names=["image"],
+                output_names=names,
+                dynamic_axes=axes,
+                opset_version=17,
+                dynamo=False,
+            )
+        graph = onnx.load(str(tmp))
+        meta = {"mixline.stride": str(model.stride), "mixline.model": name}
+        meta |= {"mixline.corners": CORNER_ORDER, "mixline.export_hw": f"{h},{w}"}
+        if sigma_cells is not None:
+            meta["mixline.sigma_cells"] = repr(float(sigma_cells))
+        onnx.helper.set_model_props(graph, meta)
+        atomic_write_bytes(tmp, graph.SerializeToString())
+        if check is not None:
+            check(tmp)
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
     return path
 
 
@@ -109,6 +124,8 @@ class OnnxNetwork:
             raise ExportError(f"{path} is not a mixline corner network (no mixline metadata)")
         self.stride = int(meta["mixline.stride"])
         self.name = meta.get("mixline.model", "?")
+        sigma = meta.get("mixline.sigma_cells")
+        self.sigma_cells = float(sigma) if sigma is not None else None
         self.outputs = [o.name for o in self.session.get_outputs()]
 
     def __call__(self, images) -> dict:
@@ -144,29 +161,35 @@ TRACE_HW = (496, 656)
 
 def export_checked(checkpoint: Path | str, out: Path | str, seed: int = 0) -> dict:
     """Export a checkpoint, run the file in onnxruntime on random images (two batch sizes,
-    two image sizes) and compare with PyTorch. Returns the figures; ExportError, and no
-    file left at ``out``, if the difference reaches EXPORT_TOLERANCE."""
+    two image sizes) and compare with PyTorch. Returns the figures; ExportError, with
+    ``out`` left as it was, if the difference reaches EXPORT_TOLERANCE."""
     from models.checkpoint import load_checkpoint
 
     model, config = load_checkpoint(checkpoint)
     name = config["model"]["name"]
-    path = export_onnx(model, out, TRACE_HW, name)
-    net = OnnxNetwork(path)
+    sigma = config.get("target", {}).get("sigma_cells")
     gen = torch.Generator().manual_seed(seed)
     shapes = [(2, 1, *TRACE_HW), (1, 1, TRACE_HW[0] - 16, TRACE_HW[1] - 32)]
-    diff = max(largest_difference(model, net, torch.rand(s, generator=gen)) for s in shapes)
-    if not diff < EXPORT_TOLERANCE:
-        Path(path).unlink()
-        raise ExportError(
-            f"onnxruntime differs from PyTorch by {diff:.2e} (limit {EXPORT_TOLERANCE:g}): "
-            f"{out} not written"
-        )
+    found = {}
+
+    def check(path: Path) -> None:
+        net = OnnxNetwork(path)
+        found["outputs"] = net.outputs
+        diff = max(largest_difference(model, net, torch.rand(s, generator=gen)) for s in shapes)
+        found["diff"] = diff
+        if not diff < EXPORT_TOLERANCE:
+            raise ExportError(
+                f"onnxruntime differs from PyTorch by {diff:.2e} (limit {EXPORT_TOLERANCE:g}): "
+                f"{out} not written"
+            )
+
+    path = export_onnx(model, out, TRACE_HW, name, sigma, check=check)
     return {
         "onnx": str(path),
         "model": name,
         "stride": model.stride,
-        "outputs": net.outputs,
-        "max_abs_difference": diff,
+        "outputs": found["outputs"],
+        "max_abs_difference": found["diff"],
         "checked_shapes": [list(s) for s in shapes],
-        "bytes": Path(path).stat().st_size,
+        "bytes": path.stat().st_size,
     }

@@ -37,6 +37,10 @@ EXIT_BAD_INPUT = 2
 REFERENCE_MODEL = Path(__file__).resolve().parent.parent / "models" / "reference" / "model.pt"
 
 
+#: Images timed one at a time by `mixline eval` (after two warm-up runs).
+EVAL_TIMED_IMAGES = 50
+
+
 class UsageError(ValueError):
     """Bad input on the command line or in a file it names."""
 
@@ -102,6 +106,8 @@ def _clean(value: Any) -> Any:
     if isinstance(value, dict):
         return {k: _clean(v) for k, v in value.items()}
     if isinstance(value, (float, np.floating)):
+        if not np.isfinite(value):
+            return None  # NaN and infinities are not JSON
         v = round(float(value), 12)  # drops 1e-17 noise, keeps FK -> IK round trips exact
         return 0.0 if v == 0 else v
     if isinstance(value, np.bool_):
@@ -299,6 +305,12 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--json", type=Path, metavar="OUT", help="also write the results here")
     ev.add_argument("--gallery", type=Path, metavar="PNG", help="the worst images, drawn")
     ev.add_argument("--limit", type=int, help="only the first N images")
+    ev.add_argument(
+        "--threads",
+        type=int,
+        default=min(4, os.cpu_count() or 1),
+        help="CPU threads (default: 4 as the paper's timing, or all if fewer)",
+    )
     ex = sub.add_parser("export", help="a checkpoint as an ONNX file, checked in onnxruntime")
     ex.add_argument("--checkpoint", type=Path, default=REFERENCE_MODEL, help="checkpoint (.pt)")
     ex.add_argument("--out", type=Path, required=True, metavar="MODEL.onnx", help="ONNX file")
@@ -319,32 +331,43 @@ def cmd_export(args: argparse.Namespace) -> dict:
 def cmd_eval(args: argparse.Namespace) -> dict:
     import torch
 
+    from mixline.fileio import atomic_write_text
     from train.data import CocoCorners, DataError
     from train.evaluate import draw_gallery, evaluate, load_runner
 
+    if args.threads < 1:
+        raise UsageError(f"--threads must be at least 1, got {args.threads}")
+    torch.set_num_threads(args.threads)
     try:
-        runner = load_runner(args.model)
+        runner = load_runner(args.model, threads=args.threads)
         dataset = CocoCorners(args.data)
+        result = evaluate(runner, dataset, limit=args.limit, timed_images=EVAL_TIMED_IMAGES)
     except DataError as exc:
         raise UsageError(str(exc)) from None
-    torch.set_num_threads(os.cpu_count() or 1)
-    result = evaluate(runner, dataset, limit=args.limit)
     if args.gallery:
         draw_gallery(dataset, result, args.gallery)
     keys = [
         "n_images",
+        "n_scored_images",
+        "n_scored_corners",
         "pckm",
         "ap",
         "per_corner_pck",
         "mean_error_px",
         "median_error_px",
         "miss_rate",
+        "false_corner_rate",
         "false_positive_rate",
         "ms_per_image",
     ]
-    out = {"model": str(args.model), "data": str(args.data), **{k: result[k] for k in keys}}
+    out = {
+        "model": str(args.model),
+        "data": str(args.data),
+        **{k: result[k] for k in keys},
+        "timing": {"batch": 1, "threads": args.threads, "images": EVAL_TIMED_IMAGES},
+    }
     if args.json:
-        args.json.write_text(_dumps(out) + "\n")
+        atomic_write_text(args.json, _dumps(out) + "\n")
     return out
 
 

@@ -41,6 +41,10 @@ Vec6 = Annotated[list[float], Len(6, 6)]
 Positive = Annotated[float, Field(gt=0)]
 
 
+#: The four corners of the top plate in cell.md's order (TL, TR, BR, BL), as COCO names them.
+KEYPOINTS = ["top_left", "top_right", "bottom_right", "bottom_left"]
+
+
 class Strict(BaseModel):
     """Base of every config model: no unknown keys, no type coercion, immutable."""
 

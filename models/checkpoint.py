@@ -19,13 +19,21 @@ def load_checkpoint(path: Path | str) -> tuple[CornerNet, dict]:
     if not path.is_file():
         raise CheckpointError(f"no checkpoint file {path}")
     try:
-        ckpt = torch.load(path, map_location="cpu", weights_only=False)
+        # weights_only: a checkpoint is data; never run code from a file given to us.
+        ckpt = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as exc:  # torch raises pickle's, zip's or its own errors
         raise CheckpointError(f"{path} is not a checkpoint ({type(exc).__name__})") from None
     try:
         config = ckpt["config"]
-        model = build_model(config["model"]["name"], width=config["model"]["width"])
+        name, width = config["model"]["name"], config["model"]["width"]
+        model = build_model(name, width=width)
+    except (KeyError, TypeError, ValueError) as exc:
+        first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        raise CheckpointError(f"{path} is not a corner-network checkpoint ({first})") from None
+    try:
         model.load_state_dict(ckpt["model"])
-    except (KeyError, TypeError, RuntimeError, ValueError) as exc:
-        raise CheckpointError(f"{path} is not a corner-network checkpoint ({exc})") from None
+    except (KeyError, RuntimeError):
+        raise CheckpointError(
+            f"{path}: its weights do not fit the {name!r} network of width {width}"
+        ) from None
     return model.eval(), config

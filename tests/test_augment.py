@@ -29,12 +29,22 @@ def _signed_area(q):
     return 0.5 * float(np.sum(x * np.roll(y, -1) - np.roll(x, -1) * y))
 
 
+CHECKED = []
+
+
+def _inside(uv, h=96, w=128, margin=4):
+    """The dot around uv lies wholly inside the image (rotated and scaled up to 1.1)."""
+    return margin <= uv[0] <= w - 1 - margin and margin <= uv[1] <= h - 1 - margin
+
+
 def _check(p, seed):
-    """Each corner's dot, augmented with the same draw, lands on that corner's new label."""
+    """Each corner's dot, augmented with the same draw, lands on that corner's new label
+    (where the dot stays wholly inside; CHECKED counts the comparisons made)."""
     for k in range(4):
         out, kp2 = augment(_dot(k), KP, p, torch.Generator().manual_seed(seed))
-        if kp2[0, k, 2] == 2 and out.sum() > 8.5:  # the dot is wholly inside
+        if kp2[0, k, 2] == 2 and _inside(kp2[0, k, :2].numpy()):
             np.testing.assert_allclose(_centroid(out), kp2[0, k, :2].numpy(), atol=0.05)
+            CHECKED.append(k)
     return kp2
 
 
@@ -48,8 +58,10 @@ def test_geometric_augmentation_moves_labels_with_the_image():
         noise_std=0.0,
         blur_sigma_px=[0, 0],
     )
+    CHECKED.clear()
     for seed in range(5):
         _check(p, seed)
+    assert len(CHECKED) >= 15  # of 20: the test looked
 
 
 def test_no_default_augmentation_renames_a_corner():
@@ -59,10 +71,42 @@ def test_no_default_augmentation_renames_a_corner():
     p = AugmentConfig(noise_std=0.0, blur_sigma_px=[0, 0], brightness=0.0, contrast=[1, 1])
     assert not p.flip
     sign = np.sign(_signed_area(KP[0, :, :2].numpy()))
+    CHECKED.clear()
+    areas = 0
     for seed in range(10):
         kp2 = _check(p, seed)
         if np.all(kp2[0, :, 2].numpy() == 2):
             assert np.sign(_signed_area(kp2[0, :, :2].numpy())) == sign
+            areas += 1
+    assert len(CHECKED) >= 20 and areas >= 5
+
+
+def test_flip_through_augment_keeps_labels_on_the_mirrored_corners():
+    """With flip on, some draws mirror: the dot of physical corner TR then carries the
+    name TL (FLIP_ORDER), and still lands on its label."""
+    p = AugmentConfig(
+        rotation_deg=0.0,
+        scale=[1, 1],
+        shift_frac=0.0,
+        brightness=0.0,
+        contrast=[1, 1],
+        noise_std=0.0,
+        blur_sigma_px=[0, 0],
+        flip=True,
+    )
+    mirrored = 0
+    for seed in range(8):
+        out, kp2 = augment(_dot(1), KP, p, torch.Generator().manual_seed(seed))
+        flipped = not torch.equal(kp2, KP)
+        k = 0 if flipped else 1  # where the TR dot's label went
+        np.testing.assert_allclose(_centroid(out), kp2[0, k, :2].numpy(), atol=1e-5)
+        if flipped:
+            assert kp2[0, 0, 0] == (128 - 1) - KP[0, 1, 0]
+            assert np.sign(_signed_area(kp2[0, :, :2].numpy())) == np.sign(
+                _signed_area(KP[0, :, :2].numpy())
+            )  # the mirrored names keep the turning order of a (mirrored) unit
+        mirrored += flipped
+    assert 0 < mirrored < 8
 
 
 def test_flip_mirrors_and_swaps_left_and_right_names():

@@ -43,3 +43,27 @@ def test_offsets_place_the_corner_inside_its_cell_at_stride_four():
     # Cell (3, 5) has its centre at pixel ((5 + 0.5) 4 - 0.5, (3 + 0.5) 4 - 0.5) = (21.5, 13.5).
     np.testing.assert_allclose(peaks.uv_px[0, 0], [21.5 + 1.0, 13.5 - 1.6], atol=1e-6)
     assert peaks.found[0].tolist() == [True, False, False, False]
+
+
+@pytest.mark.parametrize("stride", [1, 4])
+def test_training_targets_decode_back_to_the_labels(stride):
+    """corner_targets -> decode is the identity: at stride 4 through the offsets, at
+    stride 1 through the Gaussian's neighbours although the centre is forced to 1."""
+    import torch
+
+    from models.losses import corner_targets
+
+    kp = torch.tensor([[[40.3, 30.8, 2], [81.7, 29.2, 2], [80.45, 60.05, 2], [41.0, 61.5, 2]]])
+    h, w = 96 // stride, 128 // stride
+    heat, off, cells, _ = corner_targets(kp, (h, w), stride, sigma_cells=1.5)
+    offsets = None
+    if stride > 1:
+        offsets = np.zeros((1, 8, h, w), np.float32)
+        for k in range(4):
+            r, c = cells[0, k].tolist()
+            offsets[0, 2 * k : 2 * k + 2, r, c] = off[0, k].numpy()
+    peaks = decode(heat.numpy(), offsets, stride, sigma_cells=1.5)
+    np.testing.assert_allclose(peaks.uv_px[0], kp[0, :, :2].numpy(), atol=1e-4)
+    if stride == 1:  # the three-point parabola is fooled by the forced centre
+        biased = decode(heat.numpy(), None, stride)
+        assert np.abs(biased.uv_px[0] - kp[0, :, :2].numpy()).max() > 0.05

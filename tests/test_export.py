@@ -16,9 +16,8 @@ from models.corner_net import fast_net, paper_net
 def _checkpoint(path, name="fast", width=8, seed=0):
     torch.manual_seed(seed)
     model = {"fast": fast_net, "paper": paper_net}[name](width)
-    torch.save(
-        {"model": model.state_dict(), "config": {"model": {"name": name, "width": width}}}, path
-    )
+    config = {"model": {"name": name, "width": width}, "target": {"sigma_cells": 1.5}}
+    torch.save({"model": model.state_dict(), "config": config}, path)
     return model.eval()
 
 
@@ -52,15 +51,25 @@ def test_export_checked_reports_the_difference_and_names_outputs(tmp_path):
     out = export_checked(tmp_path / "c.pt", tmp_path / "sub" / "m.onnx")
     assert out["max_abs_difference"] < 1e-4
     assert out["outputs"] == ["heatmaps", "offsets"] and out["stride"] == 4
+    assert OnnxNetwork(tmp_path / "sub" / "m.onnx").sigma_cells == 1.5
     assert not list((tmp_path / "sub").glob(".*tmp"))  # nothing half-written left
 
 
-def test_an_export_that_disagrees_leaves_no_file(tmp_path, monkeypatch):
+def test_an_export_that_disagrees_leaves_the_old_file(tmp_path, monkeypatch):
     _checkpoint(tmp_path / "c.pt")
-    monkeypatch.setattr(network, "largest_difference", lambda *a: 1e-3)
     with pytest.raises(ExportError, match="not written"):
+        monkeypatch.setattr(network, "largest_difference", lambda *a: 1e-3)
         export_checked(tmp_path / "c.pt", tmp_path / "m.onnx")
     assert not (tmp_path / "m.onnx").exists()
+    monkeypatch.undo()
+    export_checked(tmp_path / "c.pt", tmp_path / "m.onnx")
+    before = (tmp_path / "m.onnx").read_bytes()
+    _checkpoint(tmp_path / "c.pt", seed=5)  # other weights
+    monkeypatch.setattr(network, "largest_difference", lambda *a: 1e-3)
+    with pytest.raises(ExportError):
+        export_checked(tmp_path / "c.pt", tmp_path / "m.onnx")
+    assert (tmp_path / "m.onnx").read_bytes() == before  # the good file is still there
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["c.pt", "m.onnx"]
 
 
 def test_export_cli_and_bad_files(tmp_path, capsys):

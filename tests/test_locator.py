@@ -16,7 +16,7 @@ from mixline import se3
 from mixline.camera import scaled_camera
 from mixline.cell import Cell, T_belt_object_on_belt
 from mixline.config import load_catalogue
-from models.losses import to_cells
+from models.grid import to_cells
 
 CELL = Cell.load()
 CATALOGUE = load_catalogue()

@@ -5,7 +5,8 @@ import math
 import pytest
 import torch
 
-from models.losses import CornerLoss, corner_targets, focal_loss, offset_loss, to_cells, to_pixels
+from models.grid import to_cells, to_pixels
+from models.losses import CornerLoss, corner_targets, focal_loss, offset_loss
 
 
 def test_focal_loss_matches_hand_computation():
@@ -60,3 +61,21 @@ def test_offset_loss_and_corner_loss():
     heat = torch.full((1, 4, 8, 12), 0.01)
     losses = CornerLoss(sigma_cells=1.0)({"heatmaps": heat, "offsets": offsets, "stride": 4}, kp)
     assert losses["total"].item() == pytest.approx(losses["focal"].item() + 0.3, abs=1e-5)
+
+
+def test_offset_loss_gradients_are_right():
+    torch.manual_seed(1)
+    kp = torch.tensor([[[10.3, 5.9, 2], [30.2, 20.7, 2], [0, 0, 0], [17.0, 25.1, 2]]]).double()
+    _, off, cells, mask = corner_targets(kp, (8, 12), 4, 1.0)
+    offsets = (torch.rand(1, 8, 8, 12, dtype=torch.float64) - 0.5).requires_grad_()
+    # L1 has a kink at 0: keep the predictions away from the targets.
+    assert torch.autograd.gradcheck(lambda o: offset_loss(o + 0.7, cells, off, mask), (offsets,))
+
+
+def test_corner_loss_focal_term_is_focal_loss_of_the_targets():
+    torch.manual_seed(2)
+    kp = torch.tensor([[[10.3, 5.9, 2], [30.2, 20.7, 2], [0, 0, 0], [17.0, 25.1, 1]]])
+    heat = torch.rand(1, 4, 8, 12).clamp(0.02, 0.98)
+    target = corner_targets(kp, (8, 12), 4, 1.5)[0]
+    losses = CornerLoss(sigma_cells=1.5)({"heatmaps": heat, "offsets": None, "stride": 4}, kp)
+    assert losses["focal"].item() == pytest.approx(focal_loss(heat, target).item(), rel=1e-6)

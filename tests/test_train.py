@@ -2,14 +2,16 @@
 
 import csv
 
+import numpy as np
 import pytest
 import torch
+import yaml
 
 from data_synth.dataset import generate
 from mixline.config import CONFIG_DIR
 from mixline.yamlio import ConfigError
 from train.config import TrainConfig, load_train_config
-from train.train import main, train
+from train.train import TrainError, main, train
 
 QUIET = {
     "rotation_deg": 0,
@@ -29,10 +31,10 @@ def tiny(tmp_path_factory):
     return out
 
 
-def _cfg(tiny, out, **optim):
+def _cfg(tiny, out, model=None, **optim):
     return TrainConfig.model_validate(
         {
-            "model": {"name": "fast", "width": 8},
+            "model": model or {"name": "fast", "width": 8},
             "data": {
                 "train": [{"path": str(tiny)}],
                 "val": {"path": str(tiny)},
@@ -43,6 +45,14 @@ def _cfg(tiny, out, **optim):
             "run": {"out": str(out), "seed": 1, "threads": 2},
         }
     )
+
+
+def _free_port() -> int:
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
 
 
 def _rows(out):
@@ -61,11 +71,40 @@ def test_loss_falls_and_a_run_resumes(tiny, tmp_path):
     ckpt = torch.load(out / "last.pt", weights_only=False)
     assert {"model", "optimizer", "scheduler", "epoch", "best_metric", "config"} <= set(ckpt)
     assert ckpt["epoch"] == 2 and ckpt["config"]["model"]["width"] == 8
-    # Going on to epoch 4 keeps the log and continues from the checkpoint.
+    # Going on to epoch 4 keeps the log and continues from the checkpoint, to the very
+    # weights of a run that was never interrupted.
     train(_cfg(tiny, out, epochs=4), resume=True)
     rows2 = _rows(out)
     assert [r["epoch"] for r in rows2] == ["1", "2", "3", "4"] and rows2[:3] == rows
     assert torch.load(out / "last.pt", weights_only=False)["epoch"] == 3
+    straight = tmp_path / "straight"
+    train(_cfg(tiny, straight, epochs=4))
+    wa = torch.load(out / "last.pt", weights_only=True)["model"]
+    wb = torch.load(straight / "last.pt", weights_only=True)["model"]
+    assert all(torch.equal(wa[k], wb[k]) for k in wa)
+    assert (out / "config.yaml").exists()
+
+
+def test_runs_are_not_overwritten_or_resumed_with_another_config(tiny, tmp_path, capsys):
+    out = tmp_path / "run"
+    train(_cfg(tiny, out, epochs=1))
+    with pytest.raises(TrainError, match="--resume it, or --overwrite"):
+        train(_cfg(tiny, out, epochs=1))
+    with pytest.raises(TrainError, match=r"optim\.lr"):
+        train(_cfg(tiny, out, epochs=2, lr=1e-2), resume=True)
+    train(_cfg(tiny, out, epochs=1), overwrite=True)
+    assert [r["epoch"] for r in _rows(out)] == ["1"]
+    # A log row written after the last checkpoint (a crash in between) is cut on resume.
+    with open(out / "metrics.csv", "a") as f:
+        f.write(",".join(["2"] + ["0"] * 10) + "\n")
+    train(_cfg(tiny, out, epochs=2), resume=True)
+    assert [r["epoch"] for r in _rows(out)] == ["1", "2"]
+    (out / "last.pt").write_bytes(b"broken")
+    argv = ["--config", str(tmp_path / "c.yaml"), "--resume"]
+    (tmp_path / "c.yaml").write_text(yaml.safe_dump(_cfg(tiny, out, epochs=3).model_dump()))
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err[-1].startswith("train: error: cannot read checkpoint")
 
 
 def test_a_fixed_seed_gives_a_repeatable_run(tiny, tmp_path):
@@ -78,9 +117,7 @@ def test_a_fixed_seed_gives_a_repeatable_run(tiny, tmp_path):
 
 
 def test_the_paper_network_trains(tiny, tmp_path):
-    cfg = _cfg(tiny, tmp_path / "paper", epochs=2).model_copy(
-        update={"model": TrainConfig.model_fields["model"].annotation(name="paper", width=8)}
-    )
+    cfg = _cfg(tiny, tmp_path / "paper", epochs=2, model={"name": "paper", "width": 8})
     train(cfg)
     rows = _rows(tmp_path / "paper")
     assert float(rows[-1]["val_loss"]) < float(rows[0]["val_loss"])
@@ -148,15 +185,21 @@ def test_eval_reports_the_issue_keys_and_draws_the_worst(tiny, tmp_path, capsys)
         assert key in result
     assert set(result["pckm"]) == {"0.005", "0.01", "0.02", "0.05"}
     assert result["n_images"] == 4 and gallery.stat().st_size > 0
-    # The same network exported to ONNX scores the same in onnxruntime.
+    # The same network exported to ONNX predicts the same in onnxruntime: compare the
+    # decoded positions and scores (they exist even where nothing passes 0.8).
+    from train.data import CocoCorners
+    from train.evaluate import evaluate, load_runner
+
     onnx_file = tmp_path / "m.onnx"
     assert mixline(["export", "--checkpoint", str(out / "last.pt"), "--out", str(onnx_file)]) == 0
     capsys.readouterr()
+    data = CocoCorners(tiny)
+    a = evaluate(load_runner(out / "last.pt"), data)
+    b = evaluate(load_runner(onnx_file), data)
+    np.testing.assert_allclose(b["pred_uv"], a["pred_uv"], atol=1e-3)
+    np.testing.assert_allclose(b["score"], a["score"], atol=1e-5)
     assert mixline(["eval", "--model", str(onnx_file), "--data", str(tiny)]) == 0
-    result_onnx = json.loads(capsys.readouterr().out)
-    assert result_onnx["pckm"] == result["pckm"] and result_onnx["miss_rate"] == result["miss_rate"]
-    if result["median_error_px"] is not None:
-        assert abs(result_onnx["median_error_px"] - result["median_error_px"]) < 1e-3
+    assert json.loads(capsys.readouterr().out)["n_images"] == 4
     bad = tmp_path / "bad.pt"
     bad.write_bytes(b"not a checkpoint")
     assert mixline(["eval", "--model", str(bad), "--data", str(tiny)]) == 2
@@ -187,7 +230,7 @@ def test_data_parallel_run_matches_one_process(tiny, tmp_path):
             "-m",
             "torch.distributed.run",
             "--nproc_per_node=2",
-            "--master_port=29533",
+            f"--master_port={_free_port()}",
             str(script),
             "--config",
             str(config),

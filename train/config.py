@@ -29,11 +29,16 @@ class SynthSource(Strict):
 
 
 class DataSource(Strict):
-    """A COCO keypoints folder; weight: its share of each epoch's samples."""
+    """A COCO keypoints folder; weight: its share of each epoch's samples.
+
+    pixel_origin: where the labelling tool puts (0, 0): "centre" of the top-left pixel
+    (OpenCV, mixline synth) or its top-left "corner" (CVAT, Label Studio; see train.data).
+    """
 
     path: str
     weight: Positive = 1.0
     synth: SynthSource | None = None
+    pixel_origin: Literal["centre", "corner"] = "centre"
 
 
 class DataConfig(Strict):

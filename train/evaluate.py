@@ -16,17 +16,22 @@ from inference.network import OnnxNetwork
 from models.checkpoint import load_checkpoint
 from models.corner_net import pad_to
 from models.losses import CornerLoss
-from train.data import CocoCorners, collate
-from train.metrics import THRESHOLDS, corner_errors, pck_ap, reference_lengths
+from train.data import CocoCorners, DataError, collate
+from train.metrics import corner_errors, pck_ap, reference_lengths
 
 
 @torch.no_grad()
-def predict(model: torch.nn.Module, images: torch.Tensor) -> tuple[dict, np.ndarray, np.ndarray]:
-    """images (B, 1, H, W) -> (raw outputs, uv_px (B, 4, 2), found (B, 4))."""
+def predict(
+    model, images: torch.Tensor, sigma_cells: float | None = None
+) -> tuple[dict, np.ndarray, np.ndarray, np.ndarray]:
+    """images (B, 1, H, W) -> (raw outputs, uv_px (B, 4, 2), found (B, 4), score (B, 4)).
+    sigma_cells: the training targets' width (decoding without offsets; default: the
+    model's ``sigma_cells`` attribute if it has one)."""
     out = model(pad_to(images))
     offsets = np.asarray(out["offsets"]) if out["offsets"] is not None else None
-    peaks = decode(np.asarray(out["heatmaps"]), offsets, out["stride"], THRESHOLD)
-    return out, peaks.uv_px, peaks.found
+    sigma = sigma_cells if sigma_cells is not None else getattr(model, "sigma_cells", None)
+    peaks = decode(np.asarray(out["heatmaps"]), offsets, out["stride"], THRESHOLD, sigma)
+    return out, peaks.uv_px, peaks.found, peaks.score
 
 
 @torch.no_grad()
@@ -36,65 +41,77 @@ def evaluate(
     loss_fn: CornerLoss | None = None,
     batch: int = 8,
     limit: int | None = None,
+    timed_images: int = 0,
+    sigma_cells: float | None = None,
 ) -> dict:
     """Metrics over the first ``limit`` images (all by default).
 
-    Returns n_images, loss (mean per batch, if loss_fn), pckm / ap ({T: value}),
-    per_corner_pck ({T: [TL, TR, BR, BL]}), mean_error_px / median_error_px (found
-    visible corners), miss_rate (visible corners not found), false_positive_rate
-    (images without a unit where any corner is found), ms_per_image (network and
-    decoding), and per-image errors (for galleries).
+    Returns n_images; loss (mean per batch, if loss_fn); pckm, ap, per_corner_pck and
+    the counts scored (train.metrics.pck_ap); mean_error_px / median_error_px over the
+    visible corners found (miss_rate says how many were not); miss_rate (visible corners
+    not found); false_corner_rate (corners not visible, on images with a unit, found
+    anyway); false_positive_rate (images without a unit where any corner is found);
+    ms_per_image (one image at a time, network and decoding, median over the first
+    ``timed_images`` after two warm-up runs; None if 0); and per-image pred_uv, found,
+    score, errors (for galleries).
     """
     model.eval()
     n = len(dataset) if limit is None else min(limit, len(dataset))
-    uv_all, found_all, losses, seconds = [], [], [], 0.0
+    if n == 0:
+        raise DataError(f"no images to evaluate in {dataset.root}")
+    uv_all, found_all, score_all, losses = [], [], [], []
     for start in range(0, n, batch):
         images, kp = collate([dataset[i] for i in range(start, min(start + batch, n))])
-        t0 = time.perf_counter()
-        out, uv, found = predict(model, images)
-        seconds += time.perf_counter() - t0
+        out, uv, found, score = predict(model, images, sigma_cells)
         if loss_fn is not None:
             losses.append(float(loss_fn(out, kp)["total"]))
         uv_all.append(uv)
         found_all.append(found)
+        score_all.append(score)
     uv = np.concatenate(uv_all)
     found = np.concatenate(found_all)
     kp = dataset.keypoints[:n]
-    has_unit = np.any(kp[..., 2] > 0, axis=1)
+    has_unit = dataset.has_unit[:n]
     err = corner_errors(uv, found, kp)
-    ref = reference_lengths(kp)
-    metrics = pck_ap(err[has_unit], ref[has_unit])
+    metrics = pck_ap(err[has_unit], reference_lengths(kp)[has_unit])
     visible = kp[..., 2] == 2
+    hidden = has_unit[:, None] & ~visible
     finite = err[np.isfinite(err)]
-    per_corner = {}
-    for t in THRESHOLDS:
-        ok = (err / ref[:, None]) < t
-        per_corner[str(t)] = [
-            float(ok[:, k][visible[:, k]].mean()) if visible[:, k].any() else float("nan")
-            for k in range(4)
-        ]
     empty = ~has_unit
     return {
         "n_images": int(n),
         "loss": float(np.mean(losses)) if losses else None,
         **metrics,
-        "per_corner_pck": per_corner,
         "mean_error_px": float(finite.mean()) if finite.size else None,
         "median_error_px": float(np.median(finite)) if finite.size else None,
-        "miss_rate": float((visible & ~found).sum() / max(visible.sum(), 1)),
+        "miss_rate": float((visible & ~found).sum() / visible.sum()) if visible.any() else None,
+        "false_corner_rate": float((hidden & found).sum() / hidden.sum()) if hidden.any() else None,
         "false_positive_rate": float(found[empty].any(axis=1).mean()) if empty.any() else None,
-        "ms_per_image": 1000.0 * seconds / max(n, 1),
+        "ms_per_image": _latency_ms(model, dataset, min(timed_images, n)) if timed_images else None,
         "errors": err,
         "pred_uv": uv,
         "found": found,
+        "score": np.concatenate(score_all),
     }
+
+
+def _latency_ms(model, dataset: CocoCorners, n: int) -> float:
+    """Median ms per image, batch 1, network and decoding, after two warm-up runs."""
+    times = []
+    for i in range(n + 2):
+        image = dataset[i % n][0][None]
+        t0 = time.perf_counter()
+        predict(model, image)
+        times.append(time.perf_counter() - t0)
+    return 1000.0 * float(np.median(times[2:]))
 
 
 class TorchRunner:
     """A checkpoint (train/train.py's) as a network: images (B, 1, H, W) -> outputs."""
 
-    def __init__(self, path) -> None:
+    def __init__(self, path: Path | str) -> None:
         self.model, self.config = load_checkpoint(path)
+        self.sigma_cells = self.config["target"]["sigma_cells"]
 
     def __call__(self, images) -> dict:
         """images: (B, 1, H, W) float32, a tensor or a numpy array."""
@@ -105,7 +122,7 @@ class TorchRunner:
         return self
 
 
-def load_runner(path, threads: int = 0):
+def load_runner(path: Path | str, threads: int = 0) -> TorchRunner | OnnxNetwork:
     """A checkpoint (.pt) or an exported network (.onnx) ready for evaluate();
     ValueError (CheckpointError, ExportError) naming the file if it is neither."""
     if Path(path).suffix.lower() == ".onnx":
@@ -113,15 +130,21 @@ def load_runner(path, threads: int = 0):
     return TorchRunner(path)
 
 
-def draw_gallery(dataset: CocoCorners, result: dict, path, n: int = 12, columns: int = 4) -> None:
-    """The n images with the largest corner error: labels as rings, predictions as
-    crosses (TL red, TR green, BR blue, BL yellow), error in px written on each."""
+def draw_gallery(
+    dataset: CocoCorners, result: dict, path: Path | str, n: int = 12, columns: int = 4
+) -> None:
+    """The n worst images: the largest corner error first (a missed corner is worst),
+    then images without a unit where a corner was found, by its score. Labels as rings,
+    predictions as crosses (TL red, TR green, BR blue, BL yellow), the error written on."""
     import cv2
 
     from data_synth.dataset import CORNER_BGR, write_png
 
-    err = np.where(np.isnan(result["errors"]), -1.0, result["errors"])
-    worst = np.argsort(-np.max(err, axis=1))[:n]
+    errors = np.where(np.isnan(result["errors"]), -1.0, result["errors"])
+    badness = np.max(errors, axis=1)
+    fp = ~dataset.has_unit[: len(errors)] & result["found"].any(axis=1)
+    badness = np.where(fp, 1e9 + result["score"].max(axis=1), badness)
+    worst = [i for i in np.argsort(-badness, kind="stable")[:n] if badness[i] >= 0]
     tiles = []
     for i in worst:
         image = cv2.imread(str(dataset.files[i]), cv2.IMREAD_GRAYSCALE)
@@ -133,8 +156,12 @@ def draw_gallery(dataset: CocoCorners, result: dict, path, n: int = 12, columns:
             if result["found"][i, k]:
                 pu, pv = np.rint(result["pred_uv"][i, k]).astype(int)
                 cv2.drawMarker(tile, (int(pu), int(pv)), CORNER_BGR[k], cv2.MARKER_CROSS, 9, 1)
-        worst_px = np.max(err[i])
-        text = f"#{dataset.image_ids[i]} max {worst_px:.1f} px" if worst_px >= 0 else "no unit"
+        if fp[i]:
+            text = f"#{dataset.image_ids[i]} no unit, found {result['score'][i].max():.2f}"
+        elif np.isinf(badness[i]):
+            text = f"#{dataset.image_ids[i]} corner missed"
+        else:
+            text = f"#{dataset.image_ids[i]} max {badness[i]:.2f} px"
         cv2.putText(tile, text, (8, 22), 0, 0.6, (0, 0, 0), 3, cv2.LINE_AA)
         cv2.putText(tile, text, (8, 22), 0, 0.6, (255, 255, 255), 1, cv2.LINE_AA)
         tiles.append(cv2.resize(tile, None, fx=0.5, fy=0.5, interpolation=cv2.INTER_AREA))
@@ -143,4 +170,4 @@ def draw_gallery(dataset: CocoCorners, result: dict, path, n: int = 12, columns:
     while len(tiles) % columns:
         tiles.append(np.zeros_like(tiles[0]))
     rows = [np.hstack(tiles[j : j + columns]) for j in range(0, len(tiles), columns)]
-    write_png(path, np.vstack(rows))
+    write_png(Path(path), np.vstack(rows))

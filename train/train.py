@@ -21,21 +21,25 @@ from __future__ import annotations
 
 import argparse
 import csv
+import datetime
+import io
 import os
 import sys
 import time
 from pathlib import Path
 
 import torch
+import yaml
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))  # run as a script
 
+from mixline.fileio import atomic_write_bytes, atomic_write_text
 from mixline.progress import Progress
 from mixline.yamlio import ConfigError
 from models.corner_net import build_model, pad_to
 from models.losses import CornerLoss, positive_mask
 from train.augment import augment
-from train.config import TrainConfig, load_train_config
+from train.config import DataSource, TrainConfig, load_train_config
 from train.curves import plot_curves
 from train.data import CocoCorners, DataError, collate, mixed_sampler
 from train.evaluate import evaluate
@@ -59,30 +63,84 @@ class TrainError(RuntimeError):
     """A run that cannot start or go on (bad data, a resume without a checkpoint)."""
 
 
-def prepare_data(source) -> CocoCorners:
+#: Keys a resumed run may change: how long it goes on and how many threads it uses.
+RESUMABLE_CHANGES = {"optim.epochs", "run.threads"}
+
+
+def prepare_data(source: DataSource, render: bool = True) -> CocoCorners:
     """The dataset of one DataSource, rendered first when it names a synth run."""
     path = Path(source.path)
-    if source.synth is not None:
+    if render and source.synth is not None:
         from data_synth.dataset import generate
 
         s = source.synth
         generate(s.config, path, s.n, s.seed, workers=s.workers)
-    return CocoCorners(path)
+    return CocoCorners(path, source.pixel_origin)
 
 
 def save_checkpoint(path: Path, state: dict) -> None:
-    """torch.save through a temporary file and a rename: never half a checkpoint."""
-    tmp = path.with_name(f"{path.name}.tmp-{os.getpid()}")
-    torch.save(state, tmp)
-    os.replace(tmp, path)
+    """torch.save, fsynced, through a temporary file and a rename: never half a checkpoint."""
+    buf = io.BytesIO()
+    torch.save(state, buf)
+    atomic_write_bytes(path, buf.getvalue())
+
+
+def load_checkpoint_state(path: Path) -> dict:
+    """A run's checkpoint (weights, optimizer, ...) as saved; TrainError if unreadable."""
+    try:
+        return torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as exc:  # torch raises pickle's, zip's or its own errors
+        raise TrainError(f"cannot read checkpoint {path} ({type(exc).__name__})") from None
+
+
+def _flat(d: dict, prefix: str = "") -> dict:
+    out = {}
+    for k, v in d.items():
+        if isinstance(v, dict):
+            out |= _flat(v, f"{prefix}{k}.")
+        else:
+            out[f"{prefix}{k}"] = v
+    return out
+
+
+def config_changes(saved: dict, cfg: TrainConfig) -> list[str]:
+    """Keys whose values differ between a checkpoint's config and ``cfg`` (both with
+    defaults filled in), apart from RESUMABLE_CHANGES."""
+    try:
+        before = _flat(TrainConfig.model_validate(saved).model_dump())
+    except ValueError:
+        return ["(the checkpoint's config is not a valid training config)"]
+    now = _flat(cfg.model_dump())
+    keys = sorted((before.keys() | now.keys()) - RESUMABLE_CHANGES)
+    return [k for k in keys if before.get(k) != now.get(k)]
+
+
+def _check_image_sizes(
+    train_sets: list[CocoCorners], val_set: CocoCorners, cfg: TrainConfig
+) -> None:
+    sizes = {s.path: d.image_size for s, d in zip(cfg.data.train, train_sets, strict=True)}
+    sizes[cfg.data.val.path] = val_set.image_size
+    if None in sizes.values() or len(set(sizes.values())) > 1:
+        listed = ", ".join(f"{p}: {s[0]}x{s[1]}" if s else f"{p}: mixed" for p, s in sizes.items())
+        raise TrainError(f"all datasets must be at one working resolution, got {listed}")
 
 
 def _distributed() -> tuple[int, int]:
-    """(rank, world size); joins the gloo process group when started by torchrun."""
+    """(rank, world size); joins the gloo process group when started by torchrun.
+    The timeout is long: the other processes wait while the first renders the data."""
     world = int(os.environ.get("WORLD_SIZE", "1"))
     if world > 1 and not torch.distributed.is_initialized():
-        torch.distributed.init_process_group("gloo")
+        torch.distributed.init_process_group("gloo", timeout=datetime.timedelta(hours=12))
     return (torch.distributed.get_rank() if world > 1 else 0), world
+
+
+def _shared(world: int, value: object, src: int = 0) -> object:
+    """``value`` as process ``src`` has it, on every process."""
+    if world == 1:
+        return value
+    box = [value]
+    torch.distributed.broadcast_object_list(box, src=src)
+    return box[0]
 
 
 def count_positives(kp: torch.Tensor, size_cells: tuple[int, int], stride: int) -> torch.Tensor:
@@ -90,7 +148,9 @@ def count_positives(kp: torch.Tensor, size_cells: tuple[int, int], stride: int) 
     return positive_mask(kp, size_cells, stride).sum()
 
 
-def train(cfg: TrainConfig, resume: bool = False) -> dict:
+def train(cfg: TrainConfig, resume: bool = False, overwrite: bool = False) -> dict:
+    """Train by ``cfg`` (module docstring); returns the last epoch's metrics row.
+    resume: go on from RUN/last.pt. overwrite: start afresh where a run already is."""
     rank, world = _distributed()
     if cfg.optim.batch % world:
         raise TrainError(f"optim.batch {cfg.optim.batch} does not split over {world} processes")
@@ -100,14 +160,24 @@ def train(cfg: TrainConfig, resume: bool = False) -> dict:
     torch.manual_seed(cfg.run.seed)
     gen = torch.Generator().manual_seed(cfg.run.seed)
 
-    if rank == 0:  # one process renders what is missing; the others wait for it
-        train_sets = [prepare_data(s) for s in cfg.data.train]
-        val_set = prepare_data(cfg.data.val)
-    if world > 1:
-        torch.distributed.barrier()
+    # One process renders what is missing while the others wait for it; an error there
+    # is passed on, so that no process waits for ever.
+    problem = None
+    if rank == 0:
+        try:
+            train_sets = [prepare_data(s) for s in cfg.data.train]
+            val_set = prepare_data(cfg.data.val)
+            _check_image_sizes(train_sets, val_set, cfg)
+        except (DataError, TrainError, ValueError, RuntimeError) as exc:
+            problem = f"{type(exc).__name__}: {exc}" if world > 1 else None
+            if world == 1:
+                raise
+    problem = _shared(world, problem)
+    if problem:
+        raise TrainError(problem)
     if rank > 0:
-        train_sets = [CocoCorners(s.path) for s in cfg.data.train]
-        val_set = CocoCorners(cfg.data.val.path)
+        train_sets = [prepare_data(s, render=False) for s in cfg.data.train]
+        val_set = prepare_data(cfg.data.val, render=False)
     concat = torch.utils.data.ConcatDataset(train_sets)
     epoch_samples = cfg.data.epoch_samples or len(concat)
     sampler = mixed_sampler(
@@ -125,25 +195,37 @@ def train(cfg: TrainConfig, resume: bool = False) -> dict:
     )
 
     start_epoch, best = 0, -1.0
+    last = out / "last.pt"
+    metrics_path = out / "metrics.csv"
     if resume:
-        last = out / "last.pt"
         if not last.exists():
             raise TrainError(f"--resume: no checkpoint {last}")
-        ckpt = torch.load(last, weights_only=False)
+        ckpt = load_checkpoint_state(last)
+        changed = config_changes(ckpt.get("config", {}), cfg)
+        if changed:
+            raise TrainError(
+                f"--resume: the config differs from {last}'s in {', '.join(changed)} "
+                f"(only {', '.join(sorted(RESUMABLE_CHANGES))} may change)"
+            )
         model.load_state_dict(ckpt["model"])
         opt.load_state_dict(ckpt["optimizer"])
         sched.load_state_dict(ckpt["scheduler"])
         start_epoch, best = ckpt["epoch"] + 1, ckpt["best_metric"]
         torch.set_rng_state(ckpt["rng"]["torch"])
         gen.set_state(ckpt["rng"]["generator"])
-    elif (out / "metrics.csv").exists() and rank == 0:
-        (out / "metrics.csv").unlink()  # a fresh run starts a fresh log
+        if rank == 0:
+            _truncate_metrics(metrics_path, start_epoch)
+    elif last.exists() and not overwrite:
+        raise TrainError(f"{out} holds a run already: --resume it, or --overwrite it")
+    elif rank == 0:
+        metrics_path.unlink(missing_ok=True)  # a fresh run starts a fresh log
+    if rank == 0:
+        atomic_write_text(out / "config.yaml", yaml.safe_dump(cfg.model_dump(), sort_keys=False))
     net = model
     if world > 1:
         net = torch.nn.parallel.DistributedDataParallel(model)
     share = cfg.optim.batch // world
 
-    metrics_path = out / "metrics.csv"
     summary = {}
     for epoch in range(start_epoch, cfg.optim.epochs):
         t0 = time.monotonic()
@@ -154,7 +236,7 @@ def train(cfg: TrainConfig, resume: bool = False) -> dict:
             f"epoch {epoch + 1}/{cfg.optim.epochs}",
             unit="batches",
             every_s=30.0,
-            stream=None if rank == 0 else open(os.devnull, "w"),
+            stream=None if rank == 0 else io.StringIO(),
         )
         for images, kp in loader:
             images, kp = augment(images, kp, cfg.augment, gen)  # the same on every process
@@ -176,11 +258,15 @@ def train(cfg: TrainConfig, resume: bool = False) -> dict:
         bar.close()
         val = None
         if rank == 0:
-            val = evaluate(model, val_set, loss_fn, cfg.optim.batch, cfg.data.val_samples)
-        if world > 1:
-            box = [val]
-            torch.distributed.broadcast_object_list(box, src=0)
-            val = box[0]
+            val = evaluate(
+                model,
+                val_set,
+                loss_fn,
+                cfg.optim.batch,
+                cfg.data.val_samples,
+                sigma_cells=cfg.target.sigma_cells,
+            )
+        val = _shared(world, val)
         sched.step(val["loss"])
         if rank > 0:
             continue
@@ -197,14 +283,7 @@ def train(cfg: TrainConfig, resume: bool = False) -> dict:
             "false_positive_rate": val["false_positive_rate"],
             "seconds": round(time.monotonic() - t0, 1),
         }
-        new = not metrics_path.exists()
-        with open(metrics_path, "a", newline="") as f:
-            w = csv.DictWriter(f, CSV_FIELDS)
-            if new:
-                w.writeheader()
-            w.writerow({k: (f"{v:.6g}" if isinstance(v, float) else v) for k, v in row.items()})
-        plot_curves(metrics_path, out / "curves.png")
-        score = val["pckm"]["0.01"]
+        score = val["pckm"]["0.01"] or 0.0  # None: nothing to score
         state = {
             "model": model.state_dict(),
             "optimizer": opt.state_dict(),
@@ -216,29 +295,68 @@ def train(cfg: TrainConfig, resume: bool = False) -> dict:
             "config": cfg.model_dump(),
             "rng": {"torch": torch.get_rng_state(), "generator": gen.get_state()},
         }
-        save_checkpoint(out / "last.pt", state)
+        # best.pt before last.pt (last.pt records the best so far: a crash between the two
+        # must not leave a stale best.pt for good), and the log after both (a resume
+        # repeats an epoch whose checkpoint is missing, and cuts its row).
         if score > best:
             best = score
             save_checkpoint(out / "best.pt", state)
+        save_checkpoint(last, state)
+        new = not metrics_path.exists()
+        with open(metrics_path, "a", newline="") as f:
+            w = csv.DictWriter(f, CSV_FIELDS)
+            if new:
+                w.writeheader()
+            w.writerow({k: _csv_value(v) for k, v in row.items()})
+        plot_curves(metrics_path, out / "curves.png")
+        median = row["median_error_px"]
         print(
             f"epoch {epoch + 1}: train {row['train_loss']:.4f}, val {row['val_loss']:.4f}, "
-            f"PCKm(0.01) {score:.4f}, AP(0.01) {row['ap_0.01']:.4f}, "
-            f"median {row['median_error_px']} px, {row['seconds']} s",
+            f"PCKm(0.01) {score:.4f}, AP(0.01) {row['ap_0.01'] or 0:.4f}, median "
+            + (f"{median:.3f} px" if median is not None else "- (no corner found)")
+            + f", {row['seconds']} s",
             flush=True,
         )
         summary = row
+    if world > 1:
+        torch.distributed.destroy_process_group()
     return summary
+
+
+def _csv_value(v: object) -> object:
+    if v is None:
+        return ""
+    return f"{v:.6g}" if isinstance(v, float) else v
+
+
+def _truncate_metrics(path: Path, done_epochs: int) -> None:
+    """Keep the rows of the first ``done_epochs`` epochs (a checkpoint's), drop later ones."""
+    if not path.exists():
+        return
+    with open(path, newline="") as f:
+        rows = list(csv.DictReader(f))
+    kept = [r for r in rows if int(r["epoch"]) <= done_epochs]
+    if len(kept) == len(rows):
+        return
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, CSV_FIELDS, lineterminator="\n")
+    w.writeheader()
+    w.writerows(kept)
+    atomic_write_text(path, buf.getvalue())
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--config", type=Path, default=Path("configs/train.yaml"))
     parser.add_argument("--resume", action="store_true", help="go on from RUN/last.pt")
+    parser.add_argument(
+        "--overwrite", action="store_true", help="start afresh in a folder that holds a run"
+    )
     parser.add_argument("overrides", nargs="*", metavar="SECTION.KEY=VALUE")
     args = parser.parse_args(argv)
     try:
         cfg = load_train_config(args.config, args.overrides)
-        train(cfg, resume=args.resume)
+        train(cfg, resume=args.resume, overwrite=args.overwrite)
     except (ConfigError, DataError, TrainError, ValueError, RuntimeError) as exc:
         print(f"train: error: {exc}", file=sys.stderr)
         return 2

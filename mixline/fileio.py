@@ -1,0 +1,32 @@
+"""Writing files so that a crash or a power cut never leaves half of one."""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+
+def atomic_write_bytes(path: Path | str, data: bytes) -> None:
+    """Write ``data`` to ``path`` through a temporary file and a rename (never half a file)."""
+    path = Path(path)
+    tmp = path.with_name(f"{path.name}.tmp-{os.getpid()}")
+    try:
+        with open(tmp, "wb") as f:
+            f.write(data)
+            f.flush()
+            os.fsync(f.fileno())  # on disk before the name points at it (power loss)
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
+
+
+def atomic_write_text(path: Path | str, text: str) -> None:
+    atomic_write_bytes(path, text.encode())
+
+
+def atomic_write_json(path: Path | str, obj: object, indent: int | None = None) -> None:
+    """JSON (compact unless ``indent``) with NaN and infinities refused: they are not JSON."""
+    separators = (",", ":") if indent is None else None
+    text = json.dumps(obj, separators=separators, indent=indent, allow_nan=False)
+    atomic_write_text(path, text + "\n")
