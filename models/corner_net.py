@@ -90,6 +90,7 @@ class CornerNet(nn.Module):
         nn.init.constant_(self.heatmap.bias, -4.6)
 
     def forward_features(self, image: torch.Tensor) -> torch.Tensor:
+        """(B, 1, H, W) -> the head's features (B, head_channels, H / s, W / s)."""
         return self.head(self.hourglass(self.stem(image)))
 
     def forward_head(self, features: torch.Tensor) -> dict:
@@ -107,7 +108,11 @@ class CornerNet(nn.Module):
 
 
 def paper_net(width: int = 16) -> CornerNet:
-    """The published network at input resolution (three poolings)."""
+    """The published network at input resolution (three poolings).
+
+    One liberty: the head's 3x3 convolution is followed by GroupNorm before its ReLU,
+    as every convolution here. The paper names no normalisation; keeping the same one
+    in both networks makes their comparison one of shape, not of normalisation."""
     c = width
     return CornerNet(
         stem=ConvNormReLU(1, c, k=3),
@@ -117,8 +122,12 @@ def paper_net(width: int = 16) -> CornerNet:
     )
 
 
-def fast_net(width: int = 32) -> CornerNet:
-    """Our stride-4 variant with offsets (two poolings, dilated bottleneck)."""
+def fast_net(width: int = 16) -> CornerNet:
+    """Our stride-4 variant with offsets (two poolings, dilated bottleneck).
+
+    The stem's two stride-2 convolutions (padding 1) centre cell j's features on pixel
+    4 j, while its label's centre is pixel 4 j + 1.5 (models.grid); the offset head
+    learns that constant shift with the rest."""
     c = width
     stem = nn.Sequential(
         ConvNormReLU(1, c // 2, k=3, stride=2), ConvNormReLU(c // 2, c, k=3, stride=2)

@@ -52,7 +52,8 @@ class DataConfig(Strict):
 
 class ModelConfig(Strict):
     name: Literal["paper", "fast"] = "fast"
-    width: Annotated[int, Field(ge=8, le=128)] = 16
+    #: Channels of the first level; a multiple of 4 (the levels and branches split it).
+    width: Annotated[int, Field(ge=8, le=128, multiple_of=4)] = 16
 
 
 class TargetConfig(Strict):
@@ -65,7 +66,8 @@ class OptimConfig(Strict):
     lr: Positive = 1e-3
     batch: Annotated[int, Field(ge=1)] = 8
     epochs: Annotated[int, Field(ge=1)] = 300
-    #: Halve the learning rate when the validation loss has not fallen for this many epochs.
+    #: Epochs without a lower validation loss that are tolerated; the next one without
+    #: halves the learning rate (PyTorch's ReduceLROnPlateau: 15 halves on the 16th).
     plateau_patience: Annotated[int, Field(ge=1)] = 15
     plateau_factor: Annotated[float, Field(gt=0, lt=1)] = 0.5
     grad_clip: Positive = 10.0

@@ -8,11 +8,12 @@ from __future__ import annotations
 
 import csv
 import itertools
-import os
 from pathlib import Path
 
 import cv2
 import numpy as np
+
+from mixline.fileio import atomic_write_bytes
 
 W, H, M = 560, 380, 60  # panel size and margin, px
 COLOURS = [(200, 80, 30), (30, 120, 230), (40, 160, 40), (160, 40, 160)]
@@ -81,7 +82,7 @@ def plot_curves(csv_path: Path | str, png_path: Path | str) -> None:
         lo=0.0,
         hi=1.0,
     )
-    png_path = Path(png_path)
-    tmp = png_path.with_name(f"{png_path.name}.tmp-{os.getpid()}.png")
-    cv2.imwrite(str(tmp), np.hstack([left, right]))
-    os.replace(tmp, png_path)
+    ok, buf = cv2.imencode(".png", np.hstack([left, right]))
+    if not ok:
+        raise RuntimeError(f"cannot encode {png_path} as PNG")
+    atomic_write_bytes(png_path, buf.tobytes())
