@@ -36,6 +36,7 @@ from inference.pose import (
     plate_size_mm,
     pnp,
     propagate,
+    size_error_mm,
     tilt_rad,
 )
 from mixline import se3
@@ -138,6 +139,7 @@ class Location:
     poses: dict[str, PoseEstimate] = field(default_factory=dict)
     tilt_deg: float | None = None
     plate_size_mm: np.ndarray | None = None
+    size_error_mm: float | None = None
     targets: list[dict] = field(default_factory=list)
     timing_ms: dict[str, float] = field(default_factory=dict)
 
@@ -170,6 +172,7 @@ class Location:
             "reprojection_error_px": self.reprojection_error_px,
             "tilt_deg": self.tilt_deg,
             "plate_size_mm": None if self.plate_size_mm is None else self.plate_size_mm.tolist(),
+            "size_error_mm": self.size_error_mm,
             "poses": poses,
             "targets": self.targets,
             "timing_ms": self.timing_ms,
@@ -233,9 +236,49 @@ class Locator:
         """The unit of type ``product`` in ``image``: a Location (never raises for what
         the image shows; LocateInputError for an image it cannot take)."""
         t_start = time.perf_counter()
-        uv, score, camera, r, timing = self.corners(image)
-        found = score > THRESHOLD
-        loc = Location(False, "", product.name, uv, score, found, timing_ms=timing)
+        found = self.corners(image)
+        return self.from_corners(*found, product, t_start)
+
+    def locate_any(self, image: Any, products: list[Product]) -> Location:
+        """The unit in ``image`` when its type is not known: the network runs once and
+        each type's pose is tried; the type whose top plate matches the measured one
+        best is kept (it must pass every check, else the closest is returned with its
+        reason)."""
+        t_start = time.perf_counter()
+        found = self.corners(image)
+        results = [self.from_corners(*found, p, t_start) for p in products]
+
+        def mismatch(loc: Location, p: Product) -> float:
+            if loc.plate_size_mm is None:
+                return np.inf
+            return float(np.max(np.abs(loc.plate_size_mm - [p.width_mm, p.depth_mm])))
+
+        ranked = sorted(
+            zip(results, products, strict=True), key=lambda lp: (not lp[0].located, mismatch(*lp))
+        )
+        best = ranked[0][0]
+        if not best.located and best.plate_size_mm is not None:
+            w, d = best.plate_size_mm
+            best.reason = (
+                f"no product type matches the top plate ({w:.0f} x {d:.0f} mm): {best.reason}"
+            )
+        best.timing_ms["total"] = 1000 * (time.perf_counter() - t_start)
+        return best
+
+    def from_corners(
+        self,
+        uv: np.ndarray,
+        score: np.ndarray,
+        camera: Camera,
+        r: float,
+        timing: dict,
+        product: Product,
+        t_start: float | None = None,
+    ) -> Location:
+        """The rest of the pipeline from corners() onwards, for one product type."""
+        t_start = time.perf_counter() if t_start is None else t_start
+        timing = dict(timing)
+        loc = Location(False, "", product.name, uv, score, score > THRESHOLD, timing_ms=timing)
         t0 = time.perf_counter()
         self._pose(loc, camera, r, product)
         timing["pose"] = 1000 * (time.perf_counter() - t0)
@@ -265,9 +308,34 @@ class Locator:
         sigma = cfg.corner_sigma_px / r  # in the image's pixels
         height = product.height_mm
         try:
-            if len(seen) == 4:
+            if len(seen) == 4:  # PnP needs no height: it tells a unit that is not flat
                 loc.poses["pnp"] = pnp(obj, ideal, camera.K, sigma)
+                loc.tilt_deg = float(
+                    np.degrees(tilt_rad(loc.poses["pnp"].T_eth_object, self.T_eth_belt))
+                )
+                if loc.tilt_deg > cfg.max_tilt_deg:
+                    loc.reason = (
+                        f"not seated flat: tilted {loc.tilt_deg:.1f} deg "
+                        f"(limit {cfg.max_tilt_deg:g})"
+                    )
+                    return
                 loc.plate_size_mm = plate_size_mm(ideal, camera.K, self.T_eth_belt, height)
+            # The spacing of the corners seen tells a wrong type (or a wrong label).
+            loc.size_error_mm = size_error_mm(
+                ideal[seen], obj[seen], camera.K, self.T_eth_belt, height
+            )
+            if loc.size_error_mm > cfg.size_tolerance_mm:
+                nominal = f"{product.width_mm:g} x {product.depth_mm:g} mm"
+                measured = (
+                    f"measures {loc.plate_size_mm[0]:.0f} x {loc.plate_size_mm[1]:.0f} mm"
+                    if loc.plate_size_mm is not None
+                    else f"is {loc.size_error_mm:.0f} mm off in its corners' spacing"
+                )
+                loc.reason = (
+                    f"the top plate {measured}, {product.name} is {nominal}: "
+                    "another type or a wrong label?"
+                )
+                return
             if cfg.pose != "pnp":
                 loc.poses["plane"] = plane_pose(
                     obj[seen], ideal[seen], camera.K, self.T_eth_belt, height, sigma, tuple(seen)
@@ -275,23 +343,6 @@ class Locator:
         except PoseError as exc:
             loc.reason = str(exc)
             return
-        if "pnp" in loc.poses:
-            loc.tilt_deg = float(
-                np.degrees(tilt_rad(loc.poses["pnp"].T_eth_object, self.T_eth_belt))
-            )
-            if loc.tilt_deg > cfg.max_tilt_deg:
-                loc.reason = (
-                    f"not seated flat: tilted {loc.tilt_deg:.1f} deg (limit {cfg.max_tilt_deg:g})"
-                )
-                return
-            size = loc.plate_size_mm
-            nominal = np.array([product.width_mm, product.depth_mm])
-            if np.any(np.abs(size - nominal) > cfg.size_tolerance_mm):
-                loc.reason = (
-                    f"the top plate measures {size[0]:.0f} x {size[1]:.0f} mm, {product.name} "
-                    f"is {nominal[0]:g} x {nominal[1]:g} mm: another type or a wrong label?"
-                )
-                return
         method = "plane" if cfg.pose in ("auto", "plane") else "pnp"
         chosen = loc.poses[method]
         loc.located = True

@@ -261,3 +261,21 @@ def plate_size_mm(
     width = (np.linalg.norm(tr - tl) + np.linalg.norm(br - bl)) / 2
     depth = (np.linalg.norm(tl - bl) + np.linalg.norm(tr - br)) / 2
     return np.array([width, depth])
+
+
+def size_error_mm(
+    uv_px: np.ndarray,
+    xyz_object_mm: np.ndarray,
+    K: np.ndarray,
+    T_eth_belt: np.ndarray,
+    height_mm: float,
+) -> float:
+    """How far the seen corners' spacing is from the model's: the largest difference,
+    mm, between the distance of any two corners measured on the plane z = height_mm and
+    their distance in the model. uv_px (N, 2) undistorted, xyz_object_mm (N, 3), N >= 2."""
+    xy = rays_on_plane(uv_px, K, T_eth_belt, height_mm)
+    model = np.asarray(xyz_object_mm, float)[:, :2]
+    i, j = np.triu_indices(len(xy), k=1)
+    measured = np.linalg.norm(xy[i] - xy[j], axis=1)
+    nominal = np.linalg.norm(model[i] - model[j], axis=1)
+    return float(np.max(np.abs(measured - nominal)))

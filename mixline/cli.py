@@ -8,6 +8,8 @@
     mixline synth --out DIR --n N --seed S [--config FILE] [--workers K] [--preview]
     mixline eval --data DIR [--model PATH] [--json OUT] [--gallery PNG]
     mixline export --checkpoint CKPT --out MODEL.onnx
+    mixline locate --image IMG... [--model M.onnx] [--product NAME | --light-screen W,H]
+                   [--json OUT] [--overlay OUT.png] [--config configs/locate.yaml]
 
 Results go to stdout as JSON (``cycle`` prints a table unless ``--json``). Bad input
 gives one line on stderr and exit code 2. Lengths in mm, angles in degrees; RPY is the
@@ -311,6 +313,21 @@ def build_parser() -> argparse.ArgumentParser:
         default=min(4, os.cpu_count() or 1),
         help="CPU threads (default: 4 as the paper's timing, or all if fewer)",
     )
+    lo = sub.add_parser("locate", help="guidance image(s) -> the unit's pose and gripper targets")
+    lo.add_argument(
+        "--image", type=Path, nargs="+", required=True, metavar="IMG", help="files or a folder"
+    )
+    lo.add_argument("--model", type=Path, help="ONNX or checkpoint (default: locate.yaml's)")
+    lo.add_argument(
+        "--config", type=Path, default=CONFIG_DIR / "locate.yaml", help="locate config (YAML)"
+    )
+    which = lo.add_mutually_exclusive_group()
+    which.add_argument("--product", help="the unit's type (default: told by its top plate)")
+    which.add_argument("--light-screen", metavar="W,H", help="the light screen's width, height, mm")
+    lo.add_argument("--json", type=Path, metavar="OUT", help="also write the results here")
+    lo.add_argument(
+        "--overlay", type=Path, metavar="OUT.png", help="draw the result (a folder for several)"
+    )
     ex = sub.add_parser("export", help="a checkpoint as an ONNX file, checked in onnxruntime")
     ex.add_argument("--checkpoint", type=Path, default=REFERENCE_MODEL, help="checkpoint (.pt)")
     ex.add_argument("--out", type=Path, required=True, metavar="MODEL.onnx", help="ONNX file")
@@ -369,6 +386,91 @@ def cmd_eval(args: argparse.Namespace) -> dict:
     if args.json:
         atomic_write_text(args.json, _dumps(out) + "\n")
     return out
+
+
+IMAGE_SUFFIXES = {".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff"}
+
+
+def _image_paths(paths: list[Path]) -> list[Path]:
+    """Files as given; a folder gives its images (by suffix), sorted."""
+    out = []
+    for p in paths:
+        if p.is_dir():
+            found = sorted(q for q in p.iterdir() if q.suffix.lower() in IMAGE_SUFFIXES)
+            if not found:
+                raise UsageError(f"--image: no images ({', '.join(sorted(IMAGE_SUFFIXES))}) in {p}")
+            out.extend(found)
+        elif p.is_file():
+            out.append(p)
+        else:
+            raise UsageError(f"--image: no file or folder {p}")
+    return out
+
+
+def read_image(path: Path) -> np.ndarray:
+    """An image file as OpenCV reads it (grey, BGR or BGRA; 8 or 16 bit)."""
+    import cv2
+
+    if path.stat().st_size == 0:
+        raise UsageError(f"{path}: the file is empty")
+    image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    if image is None:
+        raise UsageError(f"{path}: not an image OpenCV can read")
+    return image
+
+
+def cmd_locate(args: argparse.Namespace, cell: Cell, catalogue: Catalogue) -> list[dict]:
+    from inference.locator import LocateInputError, Locator, load_locate_config
+    from inference.overlay import draw_location
+    from mixline.fileio import atomic_write_bytes, atomic_write_text
+
+    config, model = load_locate_config(args.config)
+    model = args.model or model
+    if args.product:
+        products = [_product(catalogue, args.product)]
+    elif args.light_screen:
+        w, h = _floats(args.light_screen, 2, "--light-screen")
+        products = [identify(catalogue, w, h, cell.light_screen_tolerance_mm).product]
+    else:
+        products = list(catalogue.products)
+    paths = _image_paths(args.image)
+    overlay_dir = args.overlay if args.overlay and len(paths) > 1 else None
+    if overlay_dir:
+        overlay_dir.mkdir(parents=True, exist_ok=True)
+    from train.evaluate import load_runner
+
+    locator = Locator(cell, load_runner(model, threads=config.threads), config)
+    results = []
+    for path in paths:
+        image = read_image(path)
+        try:
+            loc = (
+                locator.locate(image, products[0])
+                if len(products) == 1
+                else locator.locate_any(image, products)
+            )
+        except LocateInputError as exc:
+            raise UsageError(f"{path}: {exc}") from None
+        results.append({"image": str(path), **loc.to_json()})
+        if args.overlay:
+            import cv2
+
+            target = overlay_dir / f"{path.stem}.png" if overlay_dir else args.overlay
+            drawn = draw_location(image, loc, cell.guidance, catalogue.get(loc.product))
+            ok, buf = cv2.imencode(".png", drawn)
+            if not ok:
+                raise UsageError(f"cannot encode the overlay of {path}")
+            atomic_write_bytes(target, buf.tobytes())
+    if args.json:
+        text = (
+            _dumps(results[0]) if len(results) == 1 else "\n".join(_dumps_line(r) for r in results)
+        )
+        atomic_write_text(args.json, text + "\n")
+    return results
+
+
+def _dumps_line(obj: Any) -> str:
+    return json.dumps(_clean(obj), separators=(",", ":"))
 
 
 def cmd_synth(args: argparse.Namespace) -> dict:
@@ -440,10 +542,19 @@ def main(argv: list[str] | None = None) -> int:
                 check_distinguishable(catalogue, cell.light_screen_tolerance_mm)
             except ValueError as exc:
                 raise ConfigError(args.products, "products", str(exc)) from None
-            handler = {"cycle": cmd_cycle, "identify": cmd_identify, "targets": cmd_targets}[
-                args.command
-            ]
+            handler = {
+                "cycle": cmd_cycle,
+                "identify": cmd_identify,
+                "targets": cmd_targets,
+                "locate": cmd_locate,
+            }[args.command]
             out = handler(args, cell, catalogue)
+            if args.command == "locate":
+                if len(out) == 1:
+                    print(_dumps(out[0]))
+                else:
+                    print("\n".join(_dumps_line(r) for r in out))
+                return 0
             if args.command == "cycle" and not args.json:
                 _print_cycle(out, catalogue)
                 return 0
