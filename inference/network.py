@@ -193,3 +193,47 @@ def export_checked(checkpoint: Path | str, out: Path | str, seed: int = 0) -> di
         "checked_shapes": [list(s) for s in shapes],
         "bytes": path.stat().st_size,
     }
+
+
+def quantize_int8(onnx_in: Path | str, onnx_out: Path | str, calibration: list[np.ndarray]) -> Path:
+    """onnxruntime's static INT8 quantization (QDQ, per-channel weights, activations
+    calibrated by min/max on ``calibration``: (1, 1, H, W) float32 images, padded to
+    multiples of 16). The mixline metadata is kept; the file is written atomically."""
+    import onnx
+    from onnxruntime.quantization import (
+        CalibrationDataReader,
+        QuantFormat,
+        QuantType,
+        quantize_static,
+    )
+
+    if not calibration:
+        raise ExportError("INT8 quantization needs calibration images")
+
+    class Reader(CalibrationDataReader):
+        def __init__(self) -> None:
+            self.items = iter(calibration)
+
+        def get_next(self) -> dict | None:
+            x = next(self.items, None)
+            return None if x is None else {"image": np.ascontiguousarray(x, np.float32)}
+
+    onnx_out = Path(onnx_out)
+    tmp = onnx_out.with_name(f".{onnx_out.name}.tmp-{os.getpid()}.onnx")
+    try:
+        quantize_static(
+            str(onnx_in),
+            str(tmp),
+            Reader(),
+            quant_format=QuantFormat.QDQ,
+            activation_type=QuantType.QUInt8,
+            weight_type=QuantType.QInt8,
+            per_channel=True,
+        )
+        graph = onnx.load(str(tmp))
+        meta = {p.key: p.value for p in onnx.load(str(onnx_in)).metadata_props}
+        onnx.helper.set_model_props(graph, meta | {"mixline.quantized": "int8"})
+        atomic_write_bytes(onnx_out, graph.SerializeToString())
+    finally:
+        tmp.unlink(missing_ok=True)
+    return onnx_out

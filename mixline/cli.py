@@ -331,13 +331,44 @@ def build_parser() -> argparse.ArgumentParser:
     ex = sub.add_parser("export", help="a checkpoint as an ONNX file, checked in onnxruntime")
     ex.add_argument("--checkpoint", type=Path, default=REFERENCE_MODEL, help="checkpoint (.pt)")
     ex.add_argument("--out", type=Path, required=True, metavar="MODEL.onnx", help="ONNX file")
+    ex.add_argument(
+        "--int8", type=Path, metavar="OUT.onnx", help="also an INT8 model (static quantization)"
+    )
+    ex.add_argument(
+        "--calibration",
+        type=Path,
+        metavar="DIR",
+        help="COCO folder of (synthetic) images to calibrate the INT8 model on",
+    )
+    ex.add_argument(
+        "--calibration-images", type=int, default=64, help="how many of them (default 64)"
+    )
     return parser
 
 
 def cmd_export(args: argparse.Namespace) -> dict:
-    from inference.network import export_checked
+    from inference.network import export_checked, quantize_int8
 
+    if args.int8 and not args.calibration:
+        raise UsageError("--int8 needs --calibration DIR (images to calibrate on)")
     out = export_checked(args.checkpoint, args.out)
+    if args.int8:
+        import torch
+
+        from models.corner_net import pad_to
+        from train.data import CocoCorners, DataError
+
+        try:
+            data = CocoCorners(args.calibration)
+            n = min(args.calibration_images, len(data))
+            if n < 1:
+                raise UsageError(f"--calibration: no images in {args.calibration}")
+            images = [pad_to(data[i][0][None]).numpy() for i in range(n)]
+        except DataError as exc:
+            raise UsageError(str(exc)) from None
+        with torch.no_grad():
+            quantize_int8(args.out, args.int8, images)
+        out["int8"] = {"onnx": str(args.int8), "calibration_images": n}
     print(
         f"export: {out['onnx']}, largest difference from PyTorch {out['max_abs_difference']:.1e}",
         file=sys.stderr,

@@ -95,3 +95,19 @@ def test_export_cli_and_bad_files(tmp_path, capsys):
         assert mixline(argv) == 2
         err = capsys.readouterr().err.strip().splitlines()
         assert len(err) == 1 and err[0].startswith("mixline: error:"), argv
+
+
+def test_int8_quantization_keeps_the_metadata_and_stays_close(tmp_path):
+    from inference.network import quantize_int8
+
+    model = _checkpoint(tmp_path / "c.pt")
+    fp32 = export_onnx(model, tmp_path / "m.onnx", (64, 96), "fast", 1.5)
+    rng = np.random.default_rng(0)
+    calib = [rng.random((1, 1, 64, 96), np.float32) for _ in range(8)]
+    int8 = OnnxNetwork(quantize_int8(fp32, tmp_path / "m8.onnx", calib))
+    assert int8.stride == 4 and int8.sigma_cells == 1.5
+    x = calib[0]
+    a, b = OnnxNetwork(fp32)(x), int8(x)
+    assert np.abs(a["heatmaps"] - b["heatmaps"]).max() < 0.05
+    with pytest.raises(ExportError, match="calibration"):
+        quantize_int8(fp32, tmp_path / "x.onnx", [])
