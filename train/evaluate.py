@@ -133,9 +133,10 @@ def load_runner(path: Path | str, threads: int = 0) -> TorchRunner | OnnxNetwork
 def draw_gallery(
     dataset: CocoCorners, result: dict, path: Path | str, n: int = 12, columns: int = 4
 ) -> None:
-    """The n worst images: the largest corner error first (a missed corner is worst),
-    then images without a unit where a corner was found, by its score. Labels as rings,
-    predictions as crosses (TL red, TR green, BR blue, BL yellow), the error written on."""
+    """The n worst images: images without a unit where a corner was found (by its score),
+    then those with a missed corner (lowest peak first), then by the largest corner
+    error. Labels as rings, predictions as crosses (TL red, TR green, BR blue, BL
+    yellow), a missed corner's best peak as a small x with its score."""
     import cv2
 
     from data_synth.dataset import CORNER_BGR, write_png
@@ -143,6 +144,10 @@ def draw_gallery(
     errors = np.where(np.isnan(result["errors"]), -1.0, result["errors"])
     badness = np.max(errors, axis=1)
     fp = ~dataset.has_unit[: len(errors)] & result["found"].any(axis=1)
+    visible = dataset.keypoints[: len(errors), :, 2] == 2
+    missed = visible & ~result["found"]
+    lowest = np.where(missed, result["score"], 1.0).min(axis=1)
+    badness = np.where(np.isinf(badness), 1e6 + (1.0 - lowest), badness)
     badness = np.where(fp, 1e9 + result["score"].max(axis=1), badness)
     worst = [i for i in np.argsort(-badness, kind="stable")[:n] if badness[i] >= 0]
     tiles = []
@@ -153,12 +158,16 @@ def draw_gallery(
             u, v, vis = dataset.keypoints[i, k]
             if vis > 0:
                 cv2.circle(tile, (round(u), round(v)), 7, CORNER_BGR[k], 1, cv2.LINE_AA)
+            pu, pv = (int(x) for x in np.rint(result["pred_uv"][i, k]))
             if result["found"][i, k]:
-                pu, pv = np.rint(result["pred_uv"][i, k]).astype(int)
-                cv2.drawMarker(tile, (int(pu), int(pv)), CORNER_BGR[k], cv2.MARKER_CROSS, 9, 1)
+                cv2.drawMarker(tile, (pu, pv), CORNER_BGR[k], cv2.MARKER_CROSS, 9, 1)
+            elif vis == 2:  # missed: where the best peak was, and its score
+                cv2.drawMarker(tile, (pu, pv), CORNER_BGR[k], cv2.MARKER_TILTED_CROSS, 7, 1)
+                score = f"{result['score'][i, k]:.2f}"
+                cv2.putText(tile, score, (pu + 6, pv - 6), 0, 0.45, CORNER_BGR[k], 1, cv2.LINE_AA)
         if fp[i]:
             text = f"#{dataset.image_ids[i]} no unit, found {result['score'][i].max():.2f}"
-        elif np.isinf(badness[i]):
+        elif badness[i] >= 1e6:
             text = f"#{dataset.image_ids[i]} corner missed"
         else:
             text = f"#{dataset.image_ids[i]} max {badness[i]:.2f} px"
