@@ -407,6 +407,7 @@ def cmd_eval(args: argparse.Namespace) -> dict:
         "false_corner_rate",
         "false_positive_rate",
         "ms_per_image",
+        "top_peak",
     ]
     out = {
         "model": str(args.model),

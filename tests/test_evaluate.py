@@ -82,6 +82,8 @@ def test_evaluate_counts_misses_false_corners_and_false_positives(tmp_path):
     assert r["per_corner_pck"]["0.005"] == [1.0, 1.0, 1.0, 0.5]
     assert r["median_error_px"] == pytest.approx(0.0, abs=1e-4)
     assert r["mean_error_px"] == pytest.approx(0.2 / 6, abs=1e-4)
+    # Whatever the score, the top peaks: image 0's BL peak sits at the fill's argmax.
+    assert r["top_peak"]["pckm"]["0.005"] == pytest.approx(6 / 7)
 
 
 def test_reference_length_falls_back_to_the_other_diagonal():

@@ -52,8 +52,9 @@ def evaluate(
     not found); false_corner_rate (corners not visible, on images with a unit, found
     anyway); false_positive_rate (images without a unit where any corner is found);
     ms_per_image (one image at a time, network and decoding, median over the first
-    ``timed_images`` after two warm-up runs; None if 0); and per-image pred_uv, found,
-    score, errors (for galleries).
+    ``timed_images`` after two warm-up runs; None if 0); top_peak: PCKm and median error
+    of each heatmap's top peak whatever its score (localisation alone, for networks
+    not yet confident); and per-image pred_uv, found, score, errors (for galleries).
     """
     model.eval()
     n = len(dataset) if limit is None else min(limit, len(dataset))
@@ -78,6 +79,10 @@ def evaluate(
     hidden = has_unit[:, None] & ~visible
     finite = err[np.isfinite(err)]
     empty = ~has_unit
+    # Localisation alone, whatever the peak's score: each heatmap's top peak is taken.
+    err_any = corner_errors(uv, np.ones_like(found), kp)[has_unit]
+    any_finite = err_any[np.isfinite(err_any)]
+    localisation = pck_ap(err_any, reference_lengths(kp)[has_unit])
     return {
         "n_images": int(n),
         "loss": float(np.mean(losses)) if losses else None,
@@ -88,6 +93,10 @@ def evaluate(
         "false_corner_rate": float((hidden & found).sum() / hidden.sum()) if hidden.any() else None,
         "false_positive_rate": float(found[empty].any(axis=1).mean()) if empty.any() else None,
         "ms_per_image": _latency_ms(model, dataset, min(timed_images, n)) if timed_images else None,
+        "top_peak": {
+            "pckm": localisation["pckm"],
+            "median_error_px": float(np.median(any_finite)) if any_finite.size else None,
+        },
         "errors": err,
         "pred_uv": uv,
         "found": found,
