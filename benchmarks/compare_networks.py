@@ -1,14 +1,24 @@
-"""The paper's network beside ours after equal training (not a test: prints, never asserts).
+"""The paper's network beside ours after equal training (a benchmark: prints, never asserts).
 
-    .venv/bin/python benchmarks/compare_networks.py --runs runs/fast runs/paper \
-        [--json OUT] [--png OUT] [--frames 20]
+    .venv/bin/python benchmarks/compare_networks.py [--samples 5000] [--out runs/compare]
+        [--reference models/reference] [--json OUT] [--png OUT]
 
-Each run is a train/train.py output folder (metrics.csv, last.pt) trained on the same
-data with the same recipe. Equal training is read two ways from the runs' own
-validation rows: after the same number of training samples (the largest both reached),
-and after the same training time on this machine (the longest both reached). Speed:
-each network's forward pass in eager PyTorch at the working resolution (656 x 496,
-padded), one image at a time, median over ``--frames``, measured here in one run.
+Equal training, two ways:
+- equal samples: both networks are trained here by train/train.py on configs/train.yaml
+  (same data, augmentation, optimiser, batch, schedule), differing only in
+  ``model.name`` and the target's width, which is the same in pixels (4 px: 1 cell at
+  stride 4, 4 cells at stride 1), for ``--samples`` samples, then evaluated on the same
+  validation images. The runs resume (rerun the same command after an interruption).
+- equal CPU time: the training cost per sample of each network is measured here (batch
+  8, forward and backward), so the paper network's budget in CPU seconds is known; the
+  reference run's own metrics (``--reference``/metrics.csv) give the fast network's
+  accuracy after the same CPU time.
+
+Speed: each network's forward pass in eager PyTorch at the working resolution (656 x
+496, padded), one image at a time, median over ``--frames``, after warm-up, measured in
+the same run. Accuracy is given at the 0.8 threshold and for the top peak of each
+heatmap whatever its score (localisation alone: after a short training neither network
+is confident yet).
 """
 
 from __future__ import annotations
@@ -24,30 +34,60 @@ import cv2
 import numpy as np
 import torch
 
-from models.checkpoint import load_checkpoint
+from mixline.config import CONFIG_DIR
+from models.corner_net import build_model, pad_to
+from models.losses import CornerLoss
+from train.config import load_train_config
+from train.evaluate import TorchRunner, evaluate
+from train.train import prepare_data, train
 
-KEYS = ("pckm_0.01", "ap_0.01", "ap_0.02", "median_error_px", "miss_rate", "val_loss")
-
-
-def read_run(folder: Path) -> dict:
-    """metrics.csv rows with cumulative samples and hours; the network from last.pt."""
-    model, config = load_checkpoint(folder / "last.pt")
-    per_epoch = config["data"]["epoch_samples"]
-    rows, hours = [], 0.0
-    with open(folder / "metrics.csv") as f:
-        for r in csv.DictReader(f):
-            hours += float(r["seconds"]) / 3600
-            row = {k: float(r[k]) if r[k] not in ("", None) else float("nan") for k in KEYS}
-            epoch = int(r["epoch"])
-            row |= {"epoch": epoch, "samples": epoch * per_epoch, "hours": hours}
-            rows.append(row)
-    return {"name": config["model"]["name"], "model": model, "rows": rows}
+#: Target width per network: 4 px in the image for both.
+SIGMA_CELLS = {"fast": 1.0, "paper": 4.0}
 
 
-def at(rows: list[dict], key: str, limit: float) -> dict:
-    """The last row with rows[key] <= limit."""
-    within = [r for r in rows if r[key] <= limit + 1e-9]
-    return within[-1] if within else {}
+def train_both(samples: int, out: Path, per_epoch: int, val_images: int) -> dict:
+    runs = {}
+    for name in ("fast", "paper"):
+        overrides = [
+            f"model.name={name}",
+            f"target.sigma_cells={SIGMA_CELLS[name]}",
+            f"run.out={out / name}",
+            f"data.epoch_samples={per_epoch}",
+            f"data.val_samples={val_images}",
+            f"optim.epochs={samples // per_epoch}",
+        ]
+        cfg = load_train_config(CONFIG_DIR / "train.yaml", overrides)
+        done = (out / name / "last.pt").exists()
+        if done:
+            ckpt = torch.load(out / name / "last.pt", weights_only=True)
+            done = ckpt["epoch"] + 1 >= cfg.optim.epochs
+        if not done:
+            print(f"training {name} for {samples} samples in {out / name}", flush=True)
+            train(cfg, resume=(out / name / "last.pt").exists())
+        runs[name] = cfg
+    return runs
+
+
+def train_seconds_per_sample(name: str, steps: int = 3, batch: int = 8) -> float:
+    """Forward + backward + Adam step at the working resolution, per sample."""
+    torch.manual_seed(0)
+    model = build_model(name, width=16)
+    loss_fn = CornerLoss(SIGMA_CELLS[name])
+    opt = torch.optim.Adam(model.parameters(), lr=1e-3)
+    x = pad_to(torch.rand(batch, 1, 486, 648))
+    kp = torch.tensor(
+        [[[100.0, 100.0, 2], [500.0, 100.0, 2], [500.0, 400.0, 2], [100.0, 400.0, 2]]]
+    )
+    kp = kp.repeat(batch, 1, 1)
+    times = []
+    for _ in range(steps + 1):
+        t0 = time.perf_counter()
+        loss = loss_fn(model(x), kp)["total"]
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        times.append(time.perf_counter() - t0)
+    return float(np.median(times[1:])) / batch
 
 
 def forward_ms(model: torch.nn.Module, frames: int) -> float:
@@ -62,75 +102,122 @@ def forward_ms(model: torch.nn.Module, frames: int) -> float:
     return 1000 * float(np.median(times))
 
 
-def plot(runs: list[dict], path: Path) -> None:
-    """PCKm(0.01) against samples (left) and hours (right)."""
-    W, H, M = 520, 340, 55
-    colours = [(200, 80, 30), (30, 120, 230), (40, 160, 40)]
-    panels = []
-    for key, label in (("samples", "training samples"), ("hours", "training hours (this CPU)")):
-        img = np.full((H, W, 3), 255, np.uint8)
-        xmax = max(max(r[key] for r in run["rows"]) for run in runs) or 1.0
-        cv2.rectangle(img, (M, 30), (W - 15, H - M), (0, 0, 0), 1)
-        for f in np.linspace(0, 1, 6):
-            y = int(H - M - (H - M - 30) * f)
-            cv2.line(img, (M, y), (W - 15, y), (225, 225, 225), 1)
-            cv2.putText(img, f"{f:.1f}", (12, y + 4), 0, 0.4, (0, 0, 0), 1, cv2.LINE_AA)
-        cv2.putText(img, f"PCKm(0.01) vs {label}", (M, 20), 0, 0.5, (0, 0, 0), 1, cv2.LINE_AA)
-        cv2.putText(img, f"{xmax:.3g}", (W - 60, H - M + 18), 0, 0.4, (0, 0, 0), 1, cv2.LINE_AA)
-        for i, run in enumerate(runs):
-            pts = [
-                (int(M + (W - 15 - M) * r[key] / xmax), int(H - M - (H - M - 30) * r["pckm_0.01"]))
-                for r in run["rows"]
-                if np.isfinite(r["pckm_0.01"])
-            ]
-            for p, q in itertools.pairwise(pts):
-                cv2.line(img, p, q, colours[i % 3], 2, cv2.LINE_AA)
-            for p in pts:
-                cv2.circle(img, p, 3, colours[i % 3], -1)
-            y = 50 + 18 * i
-            cv2.putText(img, run["name"], (M + 10, y), 0, 0.45, colours[i % 3], 1, cv2.LINE_AA)
-        panels.append(img)
-    cv2.imwrite(str(path), np.hstack(panels))
+def reference_at(metrics_csv: Path, per_sample_s: float, seconds: float) -> dict:
+    """The reference run's last validation row within ``seconds`` of training CPU time
+    (its samples times the measured cost per sample)."""
+    with open(metrics_csv) as f:
+        rows = list(csv.DictReader(f))
+    samples_per_epoch = None
+    config = metrics_csv.parent / "config.yaml"
+    if config.exists():
+        import yaml
+
+        samples_per_epoch = yaml.safe_load(config.read_text())["data"]["epoch_samples"]
+    samples_per_epoch = samples_per_epoch or 5000
+    best = {}
+    for r in rows:
+        samples = int(r["epoch"]) * samples_per_epoch
+        if samples * per_sample_s <= seconds:
+            best = {"epoch": int(r["epoch"]), "samples": samples} | {
+                k: float(r[k]) for k in ("pckm_0.01", "ap_0.01", "ap_0.02", "miss_rate")
+            }
+    return best
+
+
+def plot(curves: dict, path: Path) -> None:
+    """Validation PCKm(0.01) against training samples, one line per network."""
+    W, H, M = 560, 340, 55
+    colours = {"fast": (200, 80, 30), "paper": (30, 120, 230)}
+    img = np.full((H, W, 3), 255, np.uint8)
+    xmax = max(max(s for s, _ in c) for c in curves.values() if c) or 1
+    cv2.rectangle(img, (M, 30), (W - 15, H - M), (0, 0, 0), 1)
+    for f in np.linspace(0, 1, 6):
+        y = int(H - M - (H - M - 30) * f)
+        cv2.line(img, (M, y), (W - 15, y), (225, 225, 225), 1)
+        cv2.putText(img, f"{f:.1f}", (12, y + 4), 0, 0.4, (0, 0, 0), 1, cv2.LINE_AA)
+    title = "val PCKm(0.01) vs training samples (equal recipe)"
+    cv2.putText(img, title, (M, 20), 0, 0.5, (0, 0, 0), 1, cv2.LINE_AA)
+    cv2.putText(img, f"{xmax}", (W - 60, H - M + 18), 0, 0.4, (0, 0, 0), 1, cv2.LINE_AA)
+    for i, (name, pts) in enumerate(curves.items()):
+        px = [(int(M + (W - 15 - M) * s / xmax), int(H - M - (H - M - 30) * v)) for s, v in pts]
+        for p, q in itertools.pairwise(px):
+            cv2.line(img, p, q, colours[name], 2, cv2.LINE_AA)
+        for p in px:
+            cv2.circle(img, p, 3, colours[name], -1)
+        cv2.putText(img, name, (M + 10, 50 + 18 * i), 0, 0.45, colours[name], 1, cv2.LINE_AA)
+    cv2.imwrite(str(path), img)
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--runs", type=Path, nargs="+", required=True)
-    parser.add_argument("--json", type=Path)
-    parser.add_argument("--png", type=Path)
+    parser.add_argument("--samples", type=int, default=5000)
+    parser.add_argument("--per-epoch", type=int, default=1000, help="samples between evaluations")
+    parser.add_argument("--val-images", type=int, default=100)
+    parser.add_argument("--out", type=Path, default=Path("runs/compare"))
+    parser.add_argument("--reference", type=Path, default=Path("models/reference"))
     parser.add_argument("--frames", type=int, default=20)
     parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--json", type=Path)
+    parser.add_argument("--png", type=Path)
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
-    runs = [read_run(f) for f in args.runs]
-    samples = min(max(r["samples"] for r in run["rows"]) for run in runs)
-    hours = min(max(r["hours"] for r in run["rows"]) for run in runs)
-    report = {"equal_samples": samples, "equal_hours": hours, "networks": {}}
-    for run in runs:
-        ms = forward_ms(run["model"], args.frames)
-        report["networks"][run["name"]] = {
-            "forward_ms": ms,
-            "parameters": sum(p.numel() for p in run["model"].parameters()),
-            "at_equal_samples": at(run["rows"], "samples", samples),
-            "at_equal_hours": at(run["rows"], "hours", hours),
-            "final": run["rows"][-1],
+    cfgs = train_both(args.samples, args.out, args.per_epoch, args.val_images)
+    val = prepare_data(cfgs["fast"].data.val)
+    report = {"samples": args.samples, "val_images": args.val_images, "networks": {}}
+    curves = {}
+    for name in ("fast", "paper"):
+        runner = TorchRunner(args.out / name / "last.pt")
+        r = evaluate(runner, val, limit=args.val_images)
+        cost = train_seconds_per_sample(name)
+        with open(args.out / name / "metrics.csv") as f:
+            curves[name] = [
+                (int(row["epoch"]) * args.per_epoch, float(row["pckm_0.01"] or 0))
+                for row in csv.DictReader(f)
+            ]
+        report["networks"][name] = {
+            "pckm_0.01": r["pckm"]["0.01"],
+            "ap_0.01": r["ap"]["0.01"],
+            "miss_rate": r["miss_rate"],
+            "top_peak_pckm_0.01": r["top_peak"]["pckm"]["0.01"],
+            "top_peak_median_error_px": r["top_peak"]["median_error_px"],
+            "forward_ms": forward_ms(runner.model, args.frames),
+            "train_s_per_sample": cost,
+            "parameters": sum(p.numel() for p in runner.model.parameters()),
         }
-    names = list(report["networks"])
-    print(f"equal training: {samples} samples, or {hours:.2f} h on this machine")
-    print(f"{'':24}" + "".join(f"{n:>14}" for n in names))
-    parts = (("after equal samples", "at_equal_samples"), ("after equal time", "at_equal_hours"))
-    for label, part in parts:
-        for key in ("pckm_0.01", "ap_0.01", "median_error_px"):
-            vals = [report["networks"][n][part].get(key, float("nan")) for n in names]
-            print(f"{label + ' ' + key:24}" + "".join(f"{v:>14.3f}" for v in vals))
-    ms = [report["networks"][n]["forward_ms"] for n in names]
-    print(f"{'forward ms / image':24}" + "".join(f"{v:>14.1f}" for v in ms))
-    if len(ms) > 1:
-        print(f"speed ratio {names[1]} / {names[0]}: {ms[1] / ms[0]:.1f}")
+    fast, paper = report["networks"]["fast"], report["networks"]["paper"]
+    budget_s = args.samples * paper["train_s_per_sample"]
+    ref_csv = args.reference / "metrics.csv"
+    if ref_csv.exists():
+        report["fast_after_equal_cpu_time"] = {
+            "cpu_seconds": budget_s,
+            **reference_at(ref_csv, fast["train_s_per_sample"], budget_s),
+        }
+    report["forward_speedup"] = paper["forward_ms"] / fast["forward_ms"]
+    report["training_speedup"] = paper["train_s_per_sample"] / fast["train_s_per_sample"]
+    print(f"after {args.samples} samples each, {args.val_images} validation images:")
+    print(f"{'':32}{'fast':>12}{'paper':>12}")
+    for key in (
+        "pckm_0.01",
+        "ap_0.01",
+        "miss_rate",
+        "top_peak_pckm_0.01",
+        "top_peak_median_error_px",
+        "forward_ms",
+        "train_s_per_sample",
+        "parameters",
+    ):
+        a, b = fast[key], paper[key]
+        fmt = (lambda v: f"{v:>12.4g}") if key != "parameters" else (lambda v: f"{v:>12d}")
+        print(f"{key:32}{fmt(a)}{fmt(b)}")
+    print(f"forward pass: paper / fast = {report['forward_speedup']:.1f}")
+    print(f"training per sample: paper / fast = {report['training_speedup']:.1f}")
+    if "fast_after_equal_cpu_time" in report:
+        eq = report["fast_after_equal_cpu_time"]
+        print(f"the paper network's {budget_s / 3600:.2f} CPU-hours give the fast one: {eq}")
     if args.json:
-        args.json.write_text(json.dumps(report, indent=2, default=float) + "\n")
+        args.json.write_text(json.dumps(report, indent=2) + "\n")
     if args.png:
-        plot(runs, args.png)
+        plot(curves, args.png)
 
 
 if __name__ == "__main__":
