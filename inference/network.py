@@ -34,7 +34,7 @@ class ExportWrapper(nn.Module):
         super().__init__()
         self.model = model
 
-    def forward(self, image: torch.Tensor):
+    def forward(self, image: torch.Tensor) -> torch.Tensor | tuple[torch.Tensor, torch.Tensor]:
         out = self.model.forward_head(self.model.forward_features(image))
         if out["offsets"] is None:
             return out["heatmaps"]
@@ -42,6 +42,7 @@ class ExportWrapper(nn.Module):
 
 
 def output_names(model: CornerNet) -> list[str]:
+    """The exported graph's outputs: heatmaps, and offsets where the network has them."""
     return ["heatmaps", "offsets"] if model.offset is not None else ["heatmaps"]
 
 
@@ -128,7 +129,8 @@ class OnnxNetwork:
         self.sigma_cells = float(sigma) if sigma is not None else None
         self.outputs = [o.name for o in self.session.get_outputs()]
 
-    def __call__(self, images) -> dict:
+    def __call__(self, images: np.ndarray) -> dict:
+        """images (B, 1, H, W) float32 (or anything numpy turns into that)."""
         x = np.ascontiguousarray(np.asarray(images, np.float32))
         if x.ndim != 4 or x.shape[1] != 1 or x.shape[2] % MULTIPLE or x.shape[3] % MULTIPLE:
             raise ValueError(

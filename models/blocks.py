@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import torch
 from torch import nn
 
@@ -29,7 +31,7 @@ class ConvNormReLU(nn.Sequential):
         k: int = 3,
         stride: int = 1,
         dilation: int = 1,
-        norm_layer=group_norm,
+        norm_layer: Callable[[int], nn.Module] = group_norm,
     ) -> None:
         pad = dilation * (k // 2)
         super().__init__(

@@ -108,7 +108,9 @@ class CornerLoss(nn.Module):
         self.sigma_cells, self.offset_weight = sigma_cells, offset_weight
         self.alpha, self.beta = alpha, beta
 
-    def forward(self, out: dict, keypoints: torch.Tensor, n_pos=None) -> dict:
+    def forward(
+        self, out: dict, keypoints: torch.Tensor, n_pos: torch.Tensor | float | None = None
+    ) -> dict:
         heat = out["heatmaps"]
         target, off_target, cells, mask = corner_targets(
             keypoints, tuple(heat.shape[-2:]), out["stride"], self.sigma_cells

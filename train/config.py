@@ -6,6 +6,7 @@ Overrides are ``section.key=value`` with the value read as YAML:
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Annotated, Literal
 
@@ -100,7 +101,7 @@ class TrainConfig(Strict):
     run: RunConfig = RunConfig()
 
 
-def load_train_config(path: Path | str, overrides: list[str] = ()) -> TrainConfig:
+def load_train_config(path: Path | str, overrides: Sequence[str] = ()) -> TrainConfig:
     """The config at ``path`` with ``section.key=value`` overrides applied; ConfigError
     naming the key on any fault (an override's key is checked like the file's)."""
     if not overrides:
