@@ -52,3 +52,18 @@ def test_padding_is_after_the_image():
     padded = pad_to(image)
     assert padded.shape[-2:] == (16, 16)
     assert torch.equal(padded[..., :5, :7], image) and padded[..., 5:, :].abs().sum() == 0
+
+
+def test_flop_count_of_a_hand_worked_convolution():
+    from torch import nn
+
+    from models.flops import count_flops
+
+    # 3x3, 2 -> 5 channels, bias, on 1 x 2 x 8 x 6 with padding 1: 5 * 8 * 6 = 240
+    # outputs, each 2 * (3 * 3 * 2) + 1 = 37 operations.
+    conv = nn.Conv2d(2, 5, 3, padding=1)
+    assert count_flops(conv, torch.zeros(1, 2, 8, 6)) == 240 * 37
+    # Grouped, no bias: 4 -> 4 in 2 groups, 1x1: each output 2 * 2 operations.
+    grouped = nn.Conv2d(4, 4, 1, groups=2, bias=False)
+    assert count_flops(nn.Sequential(conv, nn.ReLU()), torch.zeros(1, 2, 8, 6)) == 240 * 37
+    assert count_flops(grouped, torch.zeros(1, 4, 3, 3)) == 4 * 9 * 4

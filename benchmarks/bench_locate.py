@@ -1,0 +1,154 @@
+"""Latency of the locate pipeline, stage by stage (a benchmark: prints, never asserts).
+
+    .venv/bin/python benchmarks/bench_locate.py [--data data/test] [--frames 200]
+        [--model models/reference/model.onnx] [--checkpoint models/reference/model.pt]
+        [--paper CKPT] [--threads 4] [--json OUT]
+
+One run, the same frames (guidance images at the working resolution, 648 x 486) through
+three pipelines that differ only in the network: the default model in onnxruntime,
+the same model in eager PyTorch, and the paper's faithful network in eager PyTorch
+(``--paper``: a checkpoint of it, else untrained weights of the same shape, which time
+alike). Per stage: p50 and p99 in ms. Also the networks' achieved GFLOP/s (their
+convolutions' operations per forward pass / the forward's median time) beside this
+machine's peak measured in the same run by a large float32 matrix product.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+import torch
+
+from inference.locator import Locator, load_locate_config
+from inference.network import OnnxNetwork
+from mixline.cell import Cell
+from mixline.config import CONFIG_DIR, load_catalogue
+from models.checkpoint import load_checkpoint
+from models.corner_net import build_model, pad_to
+from models.flops import count_flops
+from train.data import CocoCorners
+
+STAGES = ("preprocess", "network", "decode", "pose", "targets", "total")
+
+
+class Eager:
+    """A PyTorch CornerNet called like OnnxNetwork."""
+
+    def __init__(self, model: torch.nn.Module, sigma_cells: float | None = None) -> None:
+        self.model = model.eval()
+        self.sigma_cells = sigma_cells
+
+    def __call__(self, images: np.ndarray) -> dict:
+        with torch.no_grad():
+            out = self.model(torch.from_numpy(np.ascontiguousarray(images)))
+        return {k: (v.numpy() if torch.is_tensor(v) else v) for k, v in out.items()}
+
+
+def matmul_gflops(n: int = 2048, repeats: int = 5) -> float:
+    a, b = torch.rand(n, n), torch.rand(n, n)
+    a @ b
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        a @ b
+        times.append(time.perf_counter() - t0)
+    return 2 * n**3 / min(times) / 1e9
+
+
+def run(locator: Locator, frames: list, products: list) -> dict:
+    times = {s: [] for s in STAGES}
+    located = 0
+    for image, product in zip(frames, products, strict=True):
+        loc = locator.locate(image, product)
+        located += loc.located
+        for s in STAGES:
+            times[s].append(loc.timing_ms.get(s, 0.0))
+    stats = {
+        s: {"p50": float(np.percentile(v, 50)), "p99": float(np.percentile(v, 99))}
+        for s, v in times.items()
+    }
+    return {"stages_ms": stats, "located": located, "frames": len(frames)}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--data", type=Path, default=Path("data/test"))
+    parser.add_argument("--frames", type=int, default=200)
+    root = Path(__file__).resolve().parent.parent
+    parser.add_argument("--model", type=Path, default=root / "models/reference/model.onnx")
+    parser.add_argument("--checkpoint", type=Path, default=root / "models/reference/model.pt")
+    parser.add_argument("--paper", type=Path, help="a checkpoint of the paper's network")
+    parser.add_argument("--threads", type=int, default=4)
+    parser.add_argument("--json", type=Path)
+    args = parser.parse_args()
+    torch.set_num_threads(args.threads)
+
+    cell = Cell.load()
+    catalogue = load_catalogue()
+    config, _ = load_locate_config(CONFIG_DIR / "locate.yaml")
+    data = CocoCorners(args.data)
+    n = min(args.frames, len(data))
+    frames = [cv2.imread(str(data.files[i]), cv2.IMREAD_GRAYSCALE) for i in range(n)]
+    names = [data.products.get(data.image_ids[i]) or catalogue.products[0].name for i in range(n)]
+    products = [catalogue.get(p) for p in names]
+
+    fast, fast_cfg = load_checkpoint(args.checkpoint)
+    if args.paper:
+        paper, paper_cfg = load_checkpoint(args.paper)
+        paper_sigma, paper_note = paper_cfg["target"]["sigma_cells"], str(args.paper)
+    else:
+        paper, paper_sigma, paper_note = build_model("paper", width=16), 4.0, "untrained"
+    nets = {
+        "onnxruntime": OnnxNetwork(args.model, threads=args.threads),
+        "pytorch": Eager(fast, fast_cfg["target"]["sigma_cells"]),
+        "faithful": Eager(paper, paper_sigma),
+    }
+    x = pad_to(torch.zeros(1, 1, 486, 648))
+    flops = {"onnxruntime": count_flops(fast, x), "pytorch": count_flops(fast, x)}
+    flops["faithful"] = count_flops(paper, x)
+    peak = matmul_gflops()
+    report = {"frames": n, "threads": args.threads, "peak_matmul_gflops": peak, "pipelines": {}}
+    for name, net in nets.items():
+        r = run(Locator(cell, net, config), frames, products)
+        net_ms = r["stages_ms"]["network"]["p50"]
+        r["gflop_per_frame"] = flops[name] / 1e9
+        r["achieved_gflops"] = flops[name] / 1e9 / (net_ms / 1000)
+        report["pipelines"][name] = r
+        print(f"{name}: located {r['located']}/{n}", flush=True)
+    report["pipelines"]["faithful"]["weights"] = paper_note
+    p = report["pipelines"]
+    total = {k: v["stages_ms"]["total"]["p50"] for k, v in p.items()}
+    report["speedup_vs_faithful"] = total["faithful"] / total["onnxruntime"]
+    report["speedup_onnx_vs_pytorch"] = total["pytorch"] / total["onnxruntime"]
+
+    print(f"\n{n} frames, {args.threads} threads; ms p50 / p99 per stage")
+    print(f"{'stage':12}" + "".join(f"{k:>22}" for k in p))
+    for s in STAGES:
+        cells = "".join(
+            f"{v['stages_ms'][s]['p50']:>12.2f} / {v['stages_ms'][s]['p99']:>7.2f}"
+            for v in p.values()
+        )
+        print(f"{s:12}{cells}")
+    print(
+        "GFLOP per frame: "
+        + ", ".join(f"{k} {v['gflop_per_frame']:.2f}" for k, v in p.items())
+        + "; achieved GFLOP/s: "
+        + ", ".join(f"{k} {v['achieved_gflops']:.1f}" for k, v in p.items())
+        + f"; this machine's float32 matmul peak: {peak:.1f} GFLOP/s"
+    )
+    print(
+        f"end to end (p50): the default pipeline is {report['speedup_vs_faithful']:.1f}x faster "
+        f"than the paper's network; onnxruntime is "
+        f"{report['speedup_onnx_vs_pytorch']:.2f}x eager PyTorch"
+    )
+    if args.json:
+        args.json.write_text(json.dumps(report, indent=2) + "\n")
+
+
+if __name__ == "__main__":
+    main()
