@@ -7,9 +7,14 @@ the decoder's upsampled map (hourglass, Newell et al.); a 3x3 convolution + ReLU
 
 ``fast``: our variant from the same blocks. A stride-4 stem (two 3x3 stride-2
 convolutions) puts the hourglass at a quarter of the resolution (16 times fewer
-positions); two poolings and a dilated bottleneck keep the view wide enough to see a
-unit's marks from its corners; the heatmaps come at stride 4 with a sub-pixel offset
-head, as in CornerNet / CenterNet.
+positions); three poolings, channels doubling at each, and a dilated bottleneck give
+each output a receptive field of 635 px, wider than the 648 px working image's height:
+a corner's name (TL, TR, BR or BL of the product) depends on the unit's marks up to a
+whole unit away (the large type is 400 px long there), and a narrower view cannot tell
+TL from BR. The heatmaps come at stride 4 with a sub-pixel offset head, as in
+CornerNet / CenterNet. (The paper's network sees 60 px; our first variant, two
+poolings with channels 16, 24, 32, saw 315 px and stayed unsure which corner was which:
+models/reference/experiments/fast-2pool.)
 
 Both take (B, 1, H, W) float images in [0, 1] with H and W multiples of 16 (zero-pad
 first, see ``pad_to``) and return a dict: ``heatmaps`` (B, 4, H / s, W / s) in (0, 1),
@@ -123,7 +128,8 @@ def paper_net(width: int = 16) -> CornerNet:
 
 
 def fast_net(width: int = 16) -> CornerNet:
-    """Our stride-4 variant with offsets (two poolings, dilated bottleneck).
+    """Our stride-4 variant with offsets (three poolings, channels c, 2c, 4c, 8c,
+    dilated bottleneck).
 
     The stem's two stride-2 convolutions (padding 1) centre cell j's features on pixel
     4 j, while its label's centre is pixel 4 j + 1.5 (models.grid); the offset head
@@ -135,7 +141,7 @@ def fast_net(width: int = 16) -> CornerNet:
     return CornerNet(
         stem=stem,
         stride=4,
-        channels=[c, 3 * c // 2, 2 * c],
+        channels=[c, 2 * c, 4 * c, 8 * c],
         dilations=(1, 2, 4),
         head_channels=c,
         offsets=True,
