@@ -65,8 +65,10 @@ def test_loss_falls_and_a_run_resumes(tiny, tmp_path):
     train(_cfg(tiny, out))
     rows = _rows(out)
     assert [r["epoch"] for r in rows] == ["1", "2", "3"]
-    # The validation set is the 4 training images: learning them lowers its loss.
-    assert float(rows[-1]["val_loss"]) < 0.9 * float(rows[0]["val_loss"])
+    # The validation set is the 4 training images: learning them lowers its loss, epoch
+    # after epoch.
+    val = [float(r["val_loss"]) for r in rows]
+    assert val[2] < val[1] < val[0] and val[2] < 0.95 * val[0]
     assert (out / "curves.png").stat().st_size > 0 and (out / "best.pt").exists()
     ckpt = torch.load(out / "last.pt", weights_only=False)
     assert {"model", "optimizer", "scheduler", "epoch", "best_metric", "config"} <= set(ckpt)
