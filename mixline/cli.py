@@ -353,8 +353,6 @@ def cmd_export(args: argparse.Namespace) -> dict:
         raise UsageError("--int8 needs --calibration DIR (images to calibrate on)")
     out = export_checked(args.checkpoint, args.out)
     if args.int8:
-        import torch
-
         from models.corner_net import pad_to
         from train.data import CocoCorners, DataError
 
@@ -366,8 +364,7 @@ def cmd_export(args: argparse.Namespace) -> dict:
             images = [pad_to(data[i][0][None]).numpy() for i in range(n)]
         except DataError as exc:
             raise UsageError(str(exc)) from None
-        with torch.no_grad():
-            quantize_int8(args.out, args.int8, images)
+        quantize_int8(args.out, args.int8, images)
         out["int8"] = {"onnx": str(args.int8), "calibration_images": n}
     print(
         f"export: {out['onnx']}, largest difference from PyTorch {out['max_abs_difference']:.1e}",
@@ -494,15 +491,16 @@ def cmd_locate(args: argparse.Namespace, cell: Cell, catalogue: Catalogue) -> li
                 raise UsageError(f"cannot encode the overlay of {path}")
             atomic_write_bytes(target, buf.tobytes())
     if args.json:
-        text = (
-            _dumps(results[0]) if len(results) == 1 else "\n".join(_dumps_line(r) for r in results)
-        )
+        text = _locate_text(results)
         atomic_write_text(args.json, text + "\n")
     return results
 
 
-def _dumps_line(obj: Any) -> str:
-    return json.dumps(_clean(obj), separators=(",", ":"))
+def _locate_text(results: list[dict]) -> str:
+    """One image: indented JSON; several: one compact JSON object per line."""
+    if len(results) == 1:
+        return _dumps(results[0])
+    return "\n".join(json.dumps(_clean(r), separators=(",", ":")) for r in results)
 
 
 def cmd_synth(args: argparse.Namespace) -> dict:
@@ -582,10 +580,7 @@ def main(argv: list[str] | None = None) -> int:
             }[args.command]
             out = handler(args, cell, catalogue)
             if args.command == "locate":
-                if len(out) == 1:
-                    print(_dumps(out[0]))
-                else:
-                    print("\n".join(_dumps_line(r) for r in out))
+                print(_locate_text(out))
                 return 0
             if args.command == "cycle" and not args.json:
                 _print_cycle(out, catalogue)

@@ -48,16 +48,14 @@ def _check(p, seed):
     return kp2
 
 
+def _geometry_only(**geometry) -> AugmentConfig:
+    """No photometric change (the dots stay measurable), the given geometry."""
+    photometric = {"brightness": 0.0, "contrast": [1, 1], "noise_std": 0.0, "blur_sigma_px": [0, 0]}
+    return AugmentConfig(**photometric, **geometry)
+
+
 def test_geometric_augmentation_moves_labels_with_the_image():
-    p = AugmentConfig(
-        rotation_deg=40.0,
-        scale=[0.9, 1.1],
-        shift_frac=0.03,
-        brightness=0.0,
-        contrast=[1, 1],
-        noise_std=0.0,
-        blur_sigma_px=[0, 0],
-    )
+    p = _geometry_only(rotation_deg=40.0, scale=[0.9, 1.1], shift_frac=0.03)
     CHECKED.clear()
     for seed in range(5):
         _check(p, seed)
@@ -68,7 +66,7 @@ def test_no_default_augmentation_renames_a_corner():
     """Under the default augmentation's geometry, corner k's label follows corner k's
     dot, and the corners keep their cyclic order TL -> TR -> BR -> BL (the signed area
     keeps its sign): rotations turn the unit, nothing mirrors it."""
-    p = AugmentConfig(noise_std=0.0, blur_sigma_px=[0, 0], brightness=0.0, contrast=[1, 1])
+    p = _geometry_only()
     assert not p.flip
     sign = np.sign(_signed_area(KP[0, :, :2].numpy()))
     CHECKED.clear()
@@ -84,16 +82,7 @@ def test_no_default_augmentation_renames_a_corner():
 def test_flip_through_augment_keeps_labels_on_the_mirrored_corners():
     """With flip on, some draws mirror: the dot of physical corner TR then carries the
     name TL (FLIP_ORDER), and still lands on its label."""
-    p = AugmentConfig(
-        rotation_deg=0.0,
-        scale=[1, 1],
-        shift_frac=0.0,
-        brightness=0.0,
-        contrast=[1, 1],
-        noise_std=0.0,
-        blur_sigma_px=[0, 0],
-        flip=True,
-    )
+    p = _geometry_only(rotation_deg=0.0, scale=[1, 1], shift_frac=0.0, flip=True)
     mirrored = 0
     for seed in range(8):
         out, kp2 = augment(_dot(1), KP, p, torch.Generator().manual_seed(seed))
