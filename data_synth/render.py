@@ -10,10 +10,16 @@ with the same focal length, large enough to cover every pixel of the real (disto
 image, then resamples it: for each output pixel, the pinhole pixel that the lens
 images there (cv2.undistortPoints). Colour is resampled bilinearly (the render is
 already antialiased by 4x multisampling); depth takes the nearest pixel.
+
+Windows: ``LensMap.window`` maps a rectangle of the real image from a rectangle of the
+same pinhole grid, shifted by whole pixels, so a window renders what the full image
+holds there (up to rounding), for a fraction of the cost: full-resolution patches
+around the corners, for instance.
 """
 
 from __future__ import annotations
 
+import copy
 from collections import OrderedDict
 from dataclasses import dataclass, field
 
@@ -134,6 +140,46 @@ class LensMap:
         self.map_x = (fx * xy[:, 0] + cx).reshape(h, w).astype(np.float32)
         self.map_y = (fy * xy[:, 1] + cy).reshape(h, w).astype(np.float32)
 
+    def window(
+        self, u0: int, v0: int, width: int, height: int, at_least: tuple[int, int] = (0, 0)
+    ) -> LensMap:
+        """The map of the real image's pixels u0..u0 + width - 1, v0..v0 + height - 1
+        (a window, which may reach past the image), rendered from a window of the same
+        pinhole grid that starts at a whole pixel and is at least ``at_least`` (width,
+        height) pinhole pixels (a renderer keeps one size)."""
+        if width < 1 or height < 1:
+            raise ValueError(f"a window needs a positive size, got {width} x {height}")
+        u = np.arange(u0, u0 + width, dtype=np.float64)
+        v = np.arange(v0, v0 + height, dtype=np.float64)
+        map_x, map_y = self._pinhole_of(*np.meshgrid(u, v))
+        x0 = int(np.floor(map_x.min())) - 2
+        y0 = int(np.floor(map_y.min())) - 2
+        size = (
+            max(int(np.ceil(map_x.max())) + 3 - x0, at_least[0]),
+            max(int(np.ceil(map_y.max())) + 3 - y0, at_least[1]),
+        )
+        sub = copy.copy(self)
+        sub.K_pinhole = self.K_pinhole.copy()
+        sub.K_pinhole[:2, 2] -= (x0, y0)
+        sub.size_pinhole = size
+        # Rounded to float32 first, as the full map is: then the whole-pixel shift is
+        # exact, and the nearest pixel (depth) the same as the full image's.
+        sub.map_x = map_x.astype(np.float32) - np.float32(x0)
+        sub.map_y = map_y.astype(np.float32) - np.float32(y0)
+        return sub
+
+    def _pinhole_of(self, u: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Real pixels (any shape) -> where the lens takes them from in the pinhole grid."""
+        uv = np.stack([u.ravel(), v.ravel()], axis=1).reshape(-1, 1, 2)
+        criteria = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 50, 1e-12)
+        xy = cv2.undistortPoints(uv, self.camera.K, self.camera.dist, criteria=criteria)
+        xy = xy.reshape(-1, 2)
+        K = self.K_pinhole
+        return (
+            (K[0, 0] * xy[:, 0] + K[0, 2]).reshape(u.shape),
+            (K[1, 1] * xy[:, 1] + K[1, 2]).reshape(u.shape),
+        )
+
     def apply(self, image: np.ndarray, nearest: bool = False) -> np.ndarray:
         """A pinhole render (size_pinhole) -> the real camera's image (its size)."""
         flag = cv2.INTER_NEAREST if nearest else cv2.INTER_LINEAR
@@ -183,18 +229,28 @@ class Renderer:
         shadows: bool = False,
         flat: bool = False,
         supersample: int = 1,
+        window: tuple[int, int, int, int] | None = None,
     ) -> View:
         """Draw ``scene`` as seen by ``camera`` at T_world_cam (4, 4, OpenCV frame, mm).
 
         shadows: directional lights cast shadows. flat: no lighting, each part in its
         base colour (masks, checks). supersample: draw at this many times the resolution
-        and average down (module docstring).
+        and average down (module docstring). window: (u0, v0, width, height) of the
+        camera's image to draw alone (LensMap.window); the View then holds that window.
         """
         pyr = self._pyrender
-        lens = self.lens(camera)
         ss = int(supersample)
         if ss < 1:
             raise ValueError(f"supersample must be a whole number >= 1, got {supersample}")
+        lens = self.lens(camera)
+        if window is not None:
+            lens = lens.window(*window)
+            # A new size is a new OpenGL context: windows share the one there is when it
+            # fits them and is not much larger.
+            need = np.array(lens.size_pinhole)
+            held = np.array(self._size or (0, 0)) // ss
+            if np.all(held >= need) and held.prod() <= 4 * need.prod():
+                lens = self.lens(camera).window(*window, at_least=tuple(held))
         K = lens.K_pinhole.copy()
         K[:2, :2] *= ss
         K[:2, 2] = (K[:2, 2] + 0.5) * ss - 0.5  # the same pixel centres at s times the size

@@ -264,3 +264,43 @@ def test_opengl_context_key_is_stable(renderer, guidance, cell, catalogue):
         renderer.render(scene, guidance, cell.T_base_eth, flat=True)
     assert contextdata.getContext() == contextdata.getContext()
     assert len(contextdata.storedPointers) == before
+
+
+def test_a_window_renders_what_the_full_image_holds_there(cell, catalogue, guidance, renderer):
+    """Windows around the four labelled corners of a unit towards the image's corner
+    (where the lens bends most), one reaching past the image: each is the crop of the
+    full render: colour to 2e-3, depth but for a silhouette pixel or so."""
+    product = catalogue.get("large-955")
+    T_base_object = unit_pose(cell, product, _placement(cell, product, 1), YAWS_DEG[1])
+    scene = top_face_mask_scene(product, T_base_object)
+    full = renderer.render(scene, guidance, cell.T_base_eth, flat=True)
+    T_eth_object = se3.compose(se3.invert(cell.T_base_eth), T_base_object)
+    labels = corner_labels(guidance, T_eth_object, product, None)
+    windows = [(int(u) - 20, int(v) - 16, 41, 33) for u, v in labels.uv_px]
+    windows.append((guidance.width_px - 30, guidance.height_px - 25, 40, 30))  # past it
+    for i, (u0, v0, w, h) in enumerate(windows):
+        view = renderer.render(scene, guidance, cell.T_base_eth, flat=True, window=(u0, v0, w, h))
+        assert view.colour.shape == (h, w, 3)
+        cols = slice(max(u0, 0), min(u0 + w, guidance.width_px))
+        rows = slice(max(v0, 0), min(v0 + h, guidance.height_px))
+        inside = (slice(rows.start - v0, rows.stop - v0), slice(cols.start - u0, cols.stop - u0))
+        crop = full.colour[rows, cols]
+        if i < 4:
+            assert crop.max() > 0.9 and crop.min() < 0.1, "a corner's window holds edges"
+        np.testing.assert_allclose(view.colour[inside], crop, atol=2e-3)
+        # Depth is not antialiased: a silhouette pixel may round the other way in the
+        # shifted projection (float32 on the GPU's side).
+        same_depth = np.isclose(view.depth_mm[inside], full.depth_mm[rows, cols], atol=0.05)
+        assert same_depth.mean() > 0.995, f"window {u0, v0}: {np.sum(~same_depth)} pixels differ"
+
+
+def test_a_window_of_the_pinhole_grid_is_a_whole_pixel_shift(guidance):
+    lens = LensMap(guidance)
+    sub = lens.window(100, 50, 30, 20)
+    shift = lens.K_pinhole[:2, 2] - sub.K_pinhole[:2, 2]
+    np.testing.assert_array_equal(shift, np.round(shift))
+    np.testing.assert_allclose(sub.map_x + shift[0], lens.map_x[50:70, 100:130], atol=1e-3)
+    np.testing.assert_allclose(sub.map_y + shift[1], lens.map_y[50:70, 100:130], atol=1e-3)
+    assert LensMap(guidance).window(100, 50, 30, 20, at_least=(90, 80)).size_pinhole == (90, 80)
+    with pytest.raises(ValueError, match="positive size"):
+        lens.window(0, 0, 0, 10)
