@@ -42,24 +42,45 @@ def to_grey(colour: np.ndarray) -> np.ndarray:
     return np.asarray(colour, np.float32) @ GREY_WEIGHTS
 
 
-def vignetting_gain(width_px: int, height_px: int, strength: float) -> np.ndarray:
-    """(H, W) gain, 1 at the centre falling smoothly to 1 - strength at the corners."""
-    u = (np.arange(width_px) - (width_px - 1) / 2) / ((width_px - 1) / 2)
-    v = (np.arange(height_px) - (height_px - 1) / 2) / ((height_px - 1) / 2)
+def vignetting_gain(
+    width_px: int, height_px: int, strength: float, window: tuple[int, int, int, int] | None = None
+) -> np.ndarray:
+    """(H, W) gain, 1 at the centre falling smoothly to 1 - strength at the corners.
+
+    window: (u0, v0, w, h): the gain of that window of the (width_px, height_px) image,
+    (h, w) then.
+    """
+    u0, v0, w, h = window if window is not None else (0, 0, width_px, height_px)
+    u = (np.arange(u0, u0 + w) - (width_px - 1) / 2) / ((width_px - 1) / 2)
+    v = (np.arange(v0, v0 + h) - (height_px - 1) / 2) / ((height_px - 1) / 2)
     r2 = (u[None, :] ** 2 + v[:, None] ** 2) / 2.0  # 1 at the corners
     return (1.0 - strength * r2**1.5).astype(np.float32)
 
 
-def expose(grey: np.ndarray, params: SensorParams, rng: np.random.Generator) -> np.ndarray:
-    """(H, W) float grey in [0, 1] (linear light) -> (H, W) uint8 camera image."""
+def expose(
+    grey: np.ndarray,
+    params: SensorParams,
+    rng: np.random.Generator,
+    window: tuple[int, int, int, int] | None = None,
+    level_p99: float | None = None,
+) -> np.ndarray:
+    """(H, W) float grey in [0, 1] (linear light) -> (H, W) uint8 camera image.
+
+    For a window of a larger image: window (u0, v0, width_px, height_px) places ``grey``
+    at (u0, v0) of an image of that size (vignetting), and level_p99 is the whole
+    image's 99th percentile (auto-exposure), from a render of it at any resolution.
+    """
     signal = np.asarray(grey, np.float32)
     if params.blur_sigma_px > 0:
         signal = cv2.GaussianBlur(signal, (0, 0), params.blur_sigma_px)
     if params.vignetting > 0:
-        signal = signal * vignetting_gain(signal.shape[1], signal.shape[0], params.vignetting)
+        h, w = signal.shape
+        u0, v0, full_w, full_h = window if window is not None else (0, 0, w, h)
+        signal = signal * vignetting_gain(full_w, full_h, params.vignetting, (u0, v0, w, h))
     gain = params.exposure
     if params.auto_exposure:
-        gain *= 0.8 / max(float(np.percentile(signal, 99)), 1e-3)
+        level = float(np.percentile(signal, 99)) if level_p99 is None else level_p99
+        gain *= 0.8 / max(level, 1e-3)
     signal = np.clip(signal * gain, 0.0, 1.0)
     if params.gamma != 1.0:
         signal = signal ** (1.0 / params.gamma)

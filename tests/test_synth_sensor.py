@@ -43,3 +43,23 @@ def test_auto_exposure_puts_the_99th_percentile_at_eighty_percent():
     grey = rng.uniform(0, 0.2, (100, 100)).astype(np.float32)
     out = expose(grey, SensorParams(), rng)
     assert np.percentile(out, 99) == pytest.approx(0.8 * 255, abs=1.5)
+
+
+def test_vignetting_of_a_window_is_that_part_of_the_whole_image():
+    whole = vignetting_gain(101, 61, 0.3)
+    np.testing.assert_allclose(vignetting_gain(101, 61, 0.3, (70, 5, 20, 30)), whole[5:35, 70:90])
+
+
+def test_a_window_exposed_with_the_whole_image_level_is_that_part_of_its_exposure():
+    rng = np.random.default_rng(3)
+    grey = rng.uniform(0, 0.6, (60, 80)).astype(np.float32)
+    params = SensorParams(exposure=0.9, gamma=1.2, vignetting=0.3)
+    whole = expose(grey, params, np.random.default_rng(0))
+    part = expose(
+        grey[10:30, 40:75],
+        params,
+        np.random.default_rng(0),
+        window=(40, 10, 80, 60),
+        level_p99=float(np.percentile(grey * vignetting_gain(80, 60, 0.3), 99)),
+    )
+    np.testing.assert_array_equal(part, whole[10:30, 40:75])
