@@ -6,8 +6,10 @@
 Equal training, two ways:
 - equal samples: both networks are trained here by train/train.py on configs/train.yaml
   (same data, augmentation, optimiser, batch, schedule), differing only in
-  ``model.name`` and the target's width, which is the same in pixels (4 px: 1 cell at
-  stride 4, 4 cells at stride 1), for ``--samples`` samples, then evaluated on the same
+  ``model.name`` and the target: the same width in pixels (4 px: 1 cell at stride 4,
+  4 cells at stride 1), the fast network's positives the recipe's (the 2 x 2 cells
+  around each corner), the paper's its own (the one cell it lies in: it has no offsets
+  to read a plateau with), for ``--samples`` samples, then evaluated on the same
   validation images. The runs resume (rerun the same command after an interruption).
 - equal CPU time: the training cost per sample of each network is measured here (batch
   8, forward and backward), so the paper network's budget in CPU seconds is known; the
@@ -43,6 +45,8 @@ from train.train import prepare_data, train
 
 #: Target width per network: 4 px in the image for both.
 SIGMA_CELLS = {"fast": 1.0, "paper": 4.0}
+#: The paper's network decodes from the Gaussian around one positive.
+POSITIVES = {"fast": "around", "paper": "nearest"}
 
 
 def train_both(samples: int, out: Path, per_epoch: int, val_images: int) -> dict:
@@ -51,6 +55,7 @@ def train_both(samples: int, out: Path, per_epoch: int, val_images: int) -> dict
         overrides = [
             f"model.name={name}",
             f"target.sigma_cells={SIGMA_CELLS[name]}",
+            f"target.positives={POSITIVES[name]}",
             f"run.out={out / name}",
             f"data.epoch_samples={per_epoch}",
             f"data.val_samples={val_images}",
@@ -72,7 +77,7 @@ def train_seconds_per_sample(name: str, steps: int = 3, batch: int = 8) -> float
     """Forward + backward + Adam step at the working resolution, per sample."""
     torch.manual_seed(0)
     model = build_model(name, width=16)
-    loss_fn = CornerLoss(SIGMA_CELLS[name])
+    loss_fn = CornerLoss(SIGMA_CELLS[name], positives=POSITIVES[name])
     opt = torch.optim.Adam(model.parameters(), lr=1e-3)
     x = pad_to(torch.rand(batch, 1, 486, 648))
     kp = torch.tensor(

@@ -16,6 +16,10 @@ data:
 target:
   sigma_cells: 1.0      # heatmap Gaussian radius, output cells (4 px for fast, 1 px for paper)
   offset_weight: 1.0
+  # The positives of a corner: "around", the 2 x 2 cells around it (one of them is
+  # certain wherever the corner lies), or "nearest", the one cell it lies in (CornerNet's;
+  # the paper's network needs it). See the README, "Why four positives".
+  positives: around
 optim:                  # the paper's: Adam, lr 1e-3, halved when the loss stalls, batch 8
   lr: 1.0e-3
   batch: 8

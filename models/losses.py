@@ -26,30 +26,62 @@ def positive_mask(
     return mask & (cell[..., 1] >= 0) & (cell[..., 1] < h)
 
 
+#: Which cells are a corner's positives (target exactly 1): "nearest", the cell it lies
+#: in (CornerNet's); "around", the 2 x 2 cells whose centres surround it. With one
+#: positive, a corner near a cell's border leaves the network unsure which cell is
+#: meant, and it splits its score between them; of the four cells around it, at least
+#: one is certain wherever the corner lies.
+POSITIVES = ("nearest", "around")
+
+
+def positive_cells(
+    keypoints: torch.Tensor, size_cells: tuple[int, int], stride: int, positives: str = "nearest"
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """The positives of each corner: cells (B, 4, P, 2) long (row, col), offsets (B, 4,
+    P, 2) (x, y) in cells from each cell's centre to the corner, valid (B, 4, P) (a
+    visible corner whose nearest cell lies in the map, the cell inside it). P is 1 for
+    "nearest", 4 for "around" (POSITIVES)."""
+    if positives not in POSITIVES:
+        raise ValueError(f"positives must be one of {POSITIVES}, got {positives!r}")
+    h, w = size_cells
+    mask = positive_mask(keypoints, size_cells, stride)
+    xy = to_cells(keypoints[..., :2], stride)
+    if positives == "nearest":
+        cell = torch.floor(xy + 0.5)[..., None, :]
+    else:
+        steps = torch.tensor([[0, 0], [1, 0], [0, 1], [1, 1]], dtype=xy.dtype, device=xy.device)
+        cell = torch.floor(xy)[..., None, :] + steps
+    col, row = cell[..., 0], cell[..., 1]
+    valid = mask[..., None] & (col >= 0) & (col < w) & (row >= 0) & (row < h)
+    cells = torch.stack([row.clamp(0, h - 1), col.clamp(0, w - 1)], dim=-1).long()
+    return cells, xy[..., None, :] - cell, valid
+
+
 def corner_targets(
-    keypoints: torch.Tensor, size_cells: tuple[int, int], stride: int, sigma_cells: float
+    keypoints: torch.Tensor,
+    size_cells: tuple[int, int],
+    stride: int,
+    sigma_cells: float,
+    positives: str = "nearest",
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
     """Heatmap and offset targets for a batch.
 
     keypoints: (B, 4, 3) u_px, v_px, visibility (COCO: 2 visible, 1 occluded, 0 out).
     Only visible corners get a target: a 2-D Gaussian of sigma_cells centred on the exact
-    corner, its nearest cell set to exactly 1 (the focal loss's positive).
-    Returns heatmaps (B, 4, h, w), offsets (B, 4, 2) in cells from the positive cell's
-    centre, cells (B, 4, 2) long (row, col) of the positive, mask (B, 4) bool.
+    corner, its positive cells (positive_cells) set to exactly 1 (the focal loss's
+    positives). Returns heatmaps (B, 4, h, w) and positive_cells' offsets, cells, valid.
     """
     h, w = size_cells
+    cells, offsets, valid = positive_cells(keypoints, size_cells, stride, positives)
     mask = positive_mask(keypoints, size_cells, stride)
     xy = to_cells(keypoints[..., :2], stride)
-    cell = torch.floor(xy + 0.5)
     ys = torch.arange(h, dtype=xy.dtype, device=xy.device).view(1, 1, h, 1)
     xs = torch.arange(w, dtype=xy.dtype, device=xy.device).view(1, 1, 1, w)
     d2 = (xs - xy[..., 0, None, None]) ** 2 + (ys - xy[..., 1, None, None]) ** 2
     heat = torch.exp(-d2 / (2 * sigma_cells**2)) * mask[..., None, None]
-    col = cell[..., 0].clamp(0, w - 1).long()
-    row = cell[..., 1].clamp(0, h - 1).long()
-    b, k = torch.nonzero(mask, as_tuple=True)
-    heat[b, k, row[b, k], col[b, k]] = 1.0
-    return heat, xy - cell, torch.stack([row, col], dim=-1), mask
+    b, k, j = torch.nonzero(valid, as_tuple=True)
+    heat[b, k, cells[b, k, j, 0], cells[b, k, j, 1]] = 1.0
+    return heat, offsets, cells, valid
 
 
 def focal_loss(
@@ -64,8 +96,10 @@ def focal_loss(
     paper's printed positive term has a typo: it is (1 - p)^alpha log p).
 
     pred, target: (B, C, h, w); a positive is where target == 1.
-    n_pos: the count to normalise by (default: the positives here; pass the count over
-    all processes when training data-parallel, so the loss is that of the whole batch).
+    n_pos: the count to normalise by (default: the positive cells here). CornerLoss
+    passes the number of corners (CornerNet's N, the objects), which is the same with
+    one positive cell per corner; pass the count over all processes when training
+    data-parallel, so the loss is that of the whole batch.
     """
     p = pred.clamp(eps, 1 - eps)
     pos = target == 1
@@ -80,45 +114,61 @@ def offset_loss(
     offsets: torch.Tensor,
     cells: torch.Tensor,
     target: torch.Tensor,
-    mask: torch.Tensor,
+    valid: torch.Tensor,
     n_pos: torch.Tensor | float | None = None,
 ) -> torch.Tensor:
-    """L1 loss of the predicted sub-cell offsets at each visible corner's cell.
+    """L1 loss of the predicted sub-cell offsets at each corner's positive cells.
 
-    offsets: (B, 8, h, w) predicted (x, y) per corner; cells: (B, 4, 2) (row, col);
-    target: (B, 4, 2) (x, y) in cells; mask: (B, 4) which corners count.
+    offsets: (B, 8, h, w) predicted (x, y) per corner; cells (B, 4, P, 2) (row, col),
+    target (B, 4, P, 2) (x, y) in cells, valid (B, 4, P): positive_cells'. Per corner,
+    the mean over its valid cells; summed over corners and divided by n_pos (default:
+    the corners with a valid cell).
     """
-    b, k = torch.nonzero(mask, as_tuple=True)
+    has = valid.any(dim=-1)
     if n_pos is None:
-        n_pos = mask.sum()
+        n_pos = has.sum()
+    b, k, j = torch.nonzero(valid, as_tuple=True)
     if b.numel() == 0:
         return offsets.sum() * 0.0
-    row, col = cells[b, k, 0], cells[b, k, 1]
+    row, col = cells[b, k, j, 0], cells[b, k, j, 1]
     pred = torch.stack([offsets[b, 2 * k, row, col], offsets[b, 2 * k + 1, row, col]], dim=-1)
-    return (pred - target[b, k]).abs().sum() / torch.clamp(torch.as_tensor(n_pos), min=1)
+    per_cell = (pred - target[b, k, j]).abs().sum(dim=-1)
+    weight = 1.0 / valid.sum(dim=-1)[b, k]  # each corner's cells share its weight
+    return (per_cell * weight).sum() / torch.clamp(torch.as_tensor(n_pos), min=1)
 
 
 class CornerLoss(nn.Module):
-    """Focal loss on the heatmaps plus offset_weight x L1 on the offsets (if predicted)."""
+    """Focal loss on the heatmaps plus offset_weight x L1 on the offsets (if predicted),
+    both normalised by the number of corners; ``positives`` as in positive_cells."""
 
     def __init__(
-        self, sigma_cells: float, offset_weight: float = 1.0, alpha: float = 2.0, beta: float = 4.0
+        self,
+        sigma_cells: float,
+        offset_weight: float = 1.0,
+        alpha: float = 2.0,
+        beta: float = 4.0,
+        positives: str = "nearest",
     ) -> None:
         super().__init__()
+        if positives not in POSITIVES:
+            raise ValueError(f"positives must be one of {POSITIVES}, got {positives!r}")
         self.sigma_cells, self.offset_weight = sigma_cells, offset_weight
+        self.positives = positives
         self.alpha, self.beta = alpha, beta
 
     def forward(
         self, out: dict, keypoints: torch.Tensor, n_pos: torch.Tensor | float | None = None
     ) -> dict:
         heat = out["heatmaps"]
-        target, off_target, cells, mask = corner_targets(
-            keypoints, tuple(heat.shape[-2:]), out["stride"], self.sigma_cells
+        target, off_target, cells, valid = corner_targets(
+            keypoints, tuple(heat.shape[-2:]), out["stride"], self.sigma_cells, self.positives
         )
+        if n_pos is None:
+            n_pos = valid.any(dim=-1).sum()  # the corners, however many cells each has
         losses = {"focal": focal_loss(heat, target, self.alpha, self.beta, n_pos)}
         total = losses["focal"]
         if out.get("offsets") is not None:
-            losses["offset"] = offset_loss(out["offsets"], cells, off_target, mask, n_pos)
+            losses["offset"] = offset_loss(out["offsets"], cells, off_target, valid, n_pos)
             total = total + self.offset_weight * losses["offset"]
         losses["total"] = total
         return losses

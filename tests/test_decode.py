@@ -60,10 +60,28 @@ def test_training_targets_decode_back_to_the_labels(stride):
     if stride > 1:
         offsets = np.zeros((1, 8, h, w), np.float32)
         for k in range(4):
-            r, c = cells[0, k].tolist()
-            offsets[0, 2 * k : 2 * k + 2, r, c] = off[0, k].numpy()
+            r, c = cells[0, k, 0].tolist()
+            offsets[0, 2 * k : 2 * k + 2, r, c] = off[0, k, 0].numpy()
     peaks = decode(heat.numpy(), offsets, stride, sigma_cells=1.5)
     np.testing.assert_allclose(peaks.uv_px[0], kp[0, :, :2].numpy(), atol=1e-4)
     if stride == 1:  # the three-point parabola is fooled by the forced centre
         biased = decode(heat.numpy(), None, stride)
         assert np.abs(biased.uv_px[0] - kp[0, :, :2].numpy()).max() > 0.05
+
+
+def test_targets_with_four_positives_decode_back_to_the_labels():
+    """With the 2 x 2 positives, the plateau's first peak and its offset give the label."""
+    import torch
+
+    from models.losses import corner_targets
+
+    kp = torch.tensor([[[40.3, 30.8, 2], [81.7, 29.2, 2], [80.45, 60.05, 2], [41.0, 61.5, 2]]])
+    heat, off, cells, _ = corner_targets(kp, (24, 32), 4, 1.0, positives="around")
+    offsets = np.zeros((1, 8, 24, 32), np.float32)
+    for k in range(4):
+        for j in range(4):
+            r, c = cells[0, k, j].tolist()
+            offsets[0, 2 * k : 2 * k + 2, r, c] = off[0, k, j].numpy()
+    peaks = decode(heat.numpy(), offsets, 4)
+    assert peaks.found.all()
+    np.testing.assert_allclose(peaks.uv_px[0], kp[0, :, :2].numpy(), atol=1e-4)

@@ -41,35 +41,86 @@ def test_cell_coordinates_round_trip_and_centre_convention():
 
 def test_targets_put_one_positive_per_visible_corner():
     kp = torch.tensor([[[10.3, 5.9, 2], [30.0, 6.0, 1], [30.0, 20.0, 2], [200.0, 8.0, 2]]])
-    heat, off, cells, mask = corner_targets(kp, (8, 12), stride=4, sigma_cells=1.0)
+    heat, off, cells, valid = corner_targets(kp, (8, 12), stride=4, sigma_cells=1.0)
     # TL: cells (10.3 + 0.5) / 4 - 0.5 = 2.2, (5.9 + 0.5) / 4 - 0.5 = 1.1 -> cell (1, 2).
-    assert mask.tolist() == [[True, False, True, False]]  # occluded and off-map: no target
-    assert cells[0, 0].tolist() == [1, 2]
-    assert torch.allclose(off[0, 0], torch.tensor([0.2, 0.1]), atol=1e-6)
+    assert valid[..., 0].tolist() == [[True, False, True, False]]  # occluded, off-map: none
+    assert cells[0, 0, 0].tolist() == [1, 2]
+    assert torch.allclose(off[0, 0, 0], torch.tensor([0.2, 0.1]), atol=1e-6)
     assert heat[0, 0, 1, 2] == 1.0 and (heat[0, 0] == 1).sum() == 1
     assert heat[0, 1].max() == 0 and heat[0, 3].max() == 0
     # Elsewhere the Gaussian of the exact position: cell (1, 3) is 0.8 cells from it.
     assert heat[0, 0, 1, 3].item() == pytest.approx(math.exp(-(0.8**2 + 0.1**2) / 2), rel=1e-5)
 
 
+def test_targets_around_put_the_four_cells_around_each_corner_to_one():
+    # (10.3, 5.9) px is cell (2.2, 1.1): the cells with centres around it are columns
+    # 2, 3 and rows 1, 2; from their centres the corner is (0.2 or -0.8, 0.1 or -0.9).
+    kp = torch.tensor([[[10.3, 5.9, 2], [0, 0, 0], [0, 0, 0], [0, 0, 0]]])
+    heat, off, cells, valid = corner_targets(kp, (8, 12), 4, 1.0, positives="around")
+    assert sorted(map(tuple, cells[0, 0].tolist())) == [(1, 2), (1, 3), (2, 2), (2, 3)]
+    assert {tuple(map(lambda x: round(x, 6), o)) for o in off[0, 0].tolist()} == {
+        (0.2, 0.1),
+        (-0.8, 0.1),
+        (0.2, -0.9),
+        (-0.8, -0.9),
+    }
+    assert (heat[0, 0] == 1).sum() == 4 and valid[0, 0].all() and not valid[0, 1:].any()
+    # A corner on a cell's centre (1.5, 1.5 px at stride 4: cell 0, 0) in the map's
+    # corner: of its four cells (0..1, 0..1), all lie in the map; at (-1.0, 1.5) px
+    # (cell -0.625, 0) the nearest cell is outside: no target at all.
+    kp = torch.tensor([[[1.5, 1.5, 2], [-1.0, 1.5, 2], [0, 0, 0], [0, 0, 0]]])
+    _, _, _, valid = corner_targets(kp, (8, 12), 4, 1.0, positives="around")
+    assert valid[0, 0].tolist() == [True, True, True, True] and not valid[0, 1].any()
+    # (0.5, 1.5) px is cell (-0.25, 0): the nearest cell (0, 0) is in, column -1 is not.
+    kp = torch.tensor([[[0.5, 1.5, 2], [0, 0, 0], [0, 0, 0], [0, 0, 0]]])
+    _, _, cells, valid = corner_targets(kp, (8, 12), 4, 1.0, positives="around")
+    assert sorted(map(tuple, cells[0, 0][valid[0, 0]].tolist())) == [(0, 0), (1, 0)]
+
+
 def test_offset_loss_and_corner_loss():
     kp = torch.tensor([[[10.3, 5.9, 2], [0, 0, 0], [0, 0, 0], [0, 0, 0]]])
     offsets = torch.zeros(1, 8, 8, 12)
     offsets[0, 0, 1, 2], offsets[0, 1, 1, 2] = 0.5, 0.1  # x off by 0.3, y right
-    _, off, cells, mask = corner_targets(kp, (8, 12), 4, 1.0)
-    assert offset_loss(offsets, cells, off, mask).item() == pytest.approx(0.3, abs=1e-6)
+    _, off, cells, valid = corner_targets(kp, (8, 12), 4, 1.0)
+    assert offset_loss(offsets, cells, off, valid).item() == pytest.approx(0.3, abs=1e-6)
     heat = torch.full((1, 4, 8, 12), 0.01)
     losses = CornerLoss(sigma_cells=1.0)({"heatmaps": heat, "offsets": offsets, "stride": 4}, kp)
     assert losses["total"].item() == pytest.approx(losses["focal"].item() + 0.3, abs=1e-5)
 
 
+def test_offset_loss_around_is_the_mean_over_the_four_cells():
+    # Zero predictions miss (0.2, 0.1), (-0.8, 0.1), (0.2, -0.9), (-0.8, -0.9) by
+    # 0.3, 0.9, 1.1 and 1.7 (L1): mean 1.0. Exact predictions cost nothing.
+    kp = torch.tensor([[[10.3, 5.9, 2], [0, 0, 0], [0, 0, 0], [0, 0, 0]]])
+    _, off, cells, valid = corner_targets(kp, (8, 12), 4, 1.0, positives="around")
+    zero = torch.zeros(1, 8, 8, 12)
+    assert offset_loss(zero, cells, off, valid).item() == pytest.approx(1.0, abs=1e-6)
+    exact = torch.zeros(1, 8, 8, 12)
+    for (row, col), (dx, dy) in zip(cells[0, 0].tolist(), off[0, 0].tolist(), strict=True):
+        exact[0, 0, row, col], exact[0, 1, row, col] = dx, dy
+    assert offset_loss(exact, cells, off, valid).item() == pytest.approx(0.0, abs=1e-6)
+    # The focal term counts corners, not cells: four positives at 0.9 cost what one
+    # corner with one positive at 0.9 costs, four times, over one corner.
+    heat = torch.full((1, 4, 8, 12), 1e-6)
+    for row, col in cells[0, 0].tolist():
+        heat[0, 0, row, col] = 0.9
+    out = {"heatmaps": heat, "offsets": exact, "stride": 4}
+    focal = CornerLoss(1.0, positives="around")(out, kp)["focal"].item()
+    assert focal == pytest.approx(-4 * math.log(0.9) * 0.1**2, rel=1e-3)
+    with pytest.raises(ValueError, match="positives"):
+        CornerLoss(1.0, positives="all")
+
+
 def test_offset_loss_gradients_are_right():
     torch.manual_seed(1)
     kp = torch.tensor([[[10.3, 5.9, 2], [30.2, 20.7, 2], [0, 0, 0], [17.0, 25.1, 2]]]).double()
-    _, off, cells, mask = corner_targets(kp, (8, 12), 4, 1.0)
     offsets = (torch.rand(1, 8, 8, 12, dtype=torch.float64) - 0.5).requires_grad_()
-    # L1 has a kink at 0: keep the predictions away from the targets.
-    assert torch.autograd.gradcheck(lambda o: offset_loss(o + 0.7, cells, off, mask), (offsets,))
+    for positives in ("nearest", "around"):
+        _, off, cells, valid = corner_targets(kp, (8, 12), 4, 1.0, positives=positives)
+        # L1 has a kink at 0: keep the predictions away from the targets (|t| < 1).
+        assert torch.autograd.gradcheck(
+            lambda o, c=cells, t=off, v=valid: offset_loss(o + 1.7, c, t, v), (offsets,)
+        )
 
 
 def test_corner_loss_focal_term_is_focal_loss_of_the_targets():

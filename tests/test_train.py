@@ -32,9 +32,12 @@ def tiny(tmp_path_factory):
 
 
 def _cfg(tiny, out, model=None, **optim):
+    model = model or {"name": "fast", "width": 8}
     return TrainConfig.model_validate(
         {
-            "model": model or {"name": "fast", "width": 8},
+            "model": model,
+            # The recipe's positives for the fast network; the paper's needs one per corner.
+            "target": {"positives": "around" if model["name"] == "fast" else "nearest"},
             "data": {
                 "train": [{"path": str(tiny)}],
                 "val": {"path": str(tiny)},
@@ -132,6 +135,14 @@ def test_config_errors_and_overrides(tmp_path, capsys):
         load_train_config(CONFIG_DIR / "train.yaml", ["optim.epochz=3"])
     with pytest.raises(ConfigError, match=r"optim\.lr"):
         load_train_config(CONFIG_DIR / "train.yaml", ["optim.lr=fast"])
+    with pytest.raises(
+        ConfigError, match=r"target\.positives 'around' needs a network with offsets"
+    ):
+        load_train_config(CONFIG_DIR / "train.yaml", ["model.name=paper"])
+    cfg = load_train_config(
+        CONFIG_DIR / "train.yaml", ["model.name=paper", "target.positives=nearest"]
+    )
+    assert cfg.target.positives == "nearest"
     assert (
         main(
             [

@@ -12,7 +12,7 @@ from typing import Annotated, Literal
 
 import yaml
 from annotated_types import Len
-from pydantic import Field
+from pydantic import Field, model_validator
 
 from mixline.config import CONFIG_DIR, Strict, load_model, validate_data
 from mixline.yamlio import ConfigError, read_yaml
@@ -61,6 +61,9 @@ class TargetConfig(Strict):
     #: Gaussian radius of the heatmap targets, in output cells.
     sigma_cells: Positive = 1.0
     offset_weight: Annotated[float, Field(ge=0)] = 1.0
+    #: The positives (target 1) of a corner: "nearest", the cell it lies in (CornerNet's,
+    #: the paper's), or "around", the 2 x 2 cells around it (models.losses.POSITIVES).
+    positives: Literal["nearest", "around"] = "nearest"
 
 
 class OptimConfig(Strict):
@@ -99,6 +102,17 @@ class TrainConfig(Strict):
     optim: OptimConfig = OptimConfig()
     augment: AugmentConfig = AugmentConfig()
     run: RunConfig = RunConfig()
+
+    @model_validator(mode="after")
+    def _positives_need_offsets(self) -> TrainConfig:
+        # Without offsets the sub-pixel shift is read off the Gaussian around one peak:
+        # a plateau of four positives would bias it.
+        if self.target.positives == "around" and self.model.name == "paper":
+            raise ValueError(
+                "target.positives 'around' needs a network with offsets (model.name fast); "
+                "the paper's network decodes from the Gaussian around one positive"
+            )
+        return self
 
 
 def load_train_config(path: Path | str, overrides: Sequence[str] = ()) -> TrainConfig:

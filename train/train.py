@@ -188,7 +188,9 @@ def train(cfg: TrainConfig, resume: bool = False, overwrite: bool = False) -> di
     )
 
     model = build_model(cfg.model.name, width=cfg.model.width)
-    loss_fn = CornerLoss(cfg.target.sigma_cells, cfg.target.offset_weight)
+    loss_fn = CornerLoss(
+        cfg.target.sigma_cells, cfg.target.offset_weight, positives=cfg.target.positives
+    )
     opt = torch.optim.Adam(model.parameters(), lr=cfg.optim.lr)
     sched = torch.optim.lr_scheduler.ReduceLROnPlateau(
         opt, factor=cfg.optim.plateau_factor, patience=cfg.optim.plateau_patience
