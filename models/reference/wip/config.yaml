@@ -25,6 +25,7 @@ data:
 target:
   sigma_cells: 1.0
   offset_weight: 1.0
+  positives: around
 optim:
   lr: 0.001
   batch: 8
