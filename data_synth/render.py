@@ -123,11 +123,7 @@ class LensMap:
         self.camera = camera
         w, h = camera.width_px, camera.height_px
         u, v = np.meshgrid(np.arange(w, dtype=np.float64), np.arange(h, dtype=np.float64))
-        uv = np.stack([u.ravel(), v.ravel()], axis=1)
-        criteria = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 50, 1e-12)
-        xy = cv2.undistortPoints(
-            uv.reshape(-1, 1, 2), camera.K, camera.dist, criteria=criteria
-        ).reshape(-1, 2)
+        xy = self._rays(u, v)
         fx, fy = camera.K[0, 0], camera.K[1, 1]
         lo, hi = xy.min(axis=0), xy.max(axis=0)
         cx = -fx * lo[0] + pad_px
@@ -168,12 +164,16 @@ class LensMap:
         sub.map_y = map_y.astype(np.float32) - np.float32(y0)
         return sub
 
-    def _pinhole_of(self, u: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Real pixels (any shape) -> where the lens takes them from in the pinhole grid."""
+    def _rays(self, u: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """Real pixels (any shape) -> (N, 2) the undistorted rays (x / z, y / z) they see."""
         uv = np.stack([u.ravel(), v.ravel()], axis=1).reshape(-1, 1, 2)
         criteria = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 50, 1e-12)
         xy = cv2.undistortPoints(uv, self.camera.K, self.camera.dist, criteria=criteria)
-        xy = xy.reshape(-1, 2)
+        return xy.reshape(-1, 2)
+
+    def _pinhole_of(self, u: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Real pixels (any shape) -> where the lens takes them from in the pinhole grid."""
+        xy = self._rays(u, v)
         K = self.K_pinhole
         return (
             (K[0, 0] * xy[:, 0] + K[0, 2]).reshape(u.shape),

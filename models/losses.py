@@ -73,7 +73,7 @@ def corner_targets(
     """
     h, w = size_cells
     cells, offsets, valid = positive_cells(keypoints, size_cells, stride, positives)
-    mask = positive_mask(keypoints, size_cells, stride)
+    mask = valid.any(dim=-1)  # every corner that counts has its nearest cell valid
     xy = to_cells(keypoints[..., :2], stride)
     ys = torch.arange(h, dtype=xy.dtype, device=xy.device).view(1, 1, h, 1)
     xs = torch.arange(w, dtype=xy.dtype, device=xy.device).view(1, 1, 1, w)
