@@ -30,6 +30,8 @@ from mixline import se3
 
 #: Step of the numerical Jacobians: rad for rotations, mm for translations.
 _STEP = 1e-6
+#: Central-difference steps of a 6-DoF local perturbation (perturb): rad, then mm.
+DELTA_STEPS = np.array([1e-6] * 3 + [1e-3] * 3)
 
 
 class PoseError(ValueError):
@@ -79,7 +81,7 @@ def reprojection_rms(T: np.ndarray, xyz_object_mm: np.ndarray, uv_px: np.ndarray
     return float(np.sqrt(np.mean(np.sum((project(T, xyz_object_mm, K) - uv_px) ** 2, axis=1))))
 
 
-def _jacobian(f, x0: np.ndarray, steps: np.ndarray) -> np.ndarray:
+def jacobian(f, x0: np.ndarray, steps: np.ndarray) -> np.ndarray:
     """Central-difference Jacobian of f: (n,) -> (m,) at x0."""
     cols = []
     for i, h in enumerate(steps):
@@ -98,7 +100,7 @@ def delta_covariance(
     def f(d):
         return project(perturb(T, d), xyz_object_mm, K).ravel()
 
-    J = _jacobian(f, np.zeros(6), np.full(6, _STEP * 1e3))
+    J = jacobian(f, np.zeros(6), np.full(6, _STEP * 1e3))
     return sigma_px**2 * np.linalg.pinv(J.T @ J)
 
 
@@ -207,13 +209,13 @@ def plane_pose(
 
     steps = np.array([1e-3, 1e-3, 1e-6])
     for _ in range(iterations):  # Gauss-Newton on the reprojection error
-        J = _jacobian(residual, p, steps)
+        J = jacobian(residual, p, steps)
         step = np.linalg.lstsq(J, -residual(p), rcond=None)[0]
         p = p + step
         if np.all(np.abs(step) < [1e-7, 1e-7, 1e-10]):
             break
     T = _plane_pose(T_eth_belt, height_mm, p)
-    J = _jacobian(residual, p, steps)
+    J = jacobian(residual, p, steps)
     cov_p = sigma_px**2 * np.linalg.pinv(J.T @ J)
 
     def local(q):  # the 6-DoF local perturbation that takes T to the pose at q
@@ -221,7 +223,7 @@ def plane_pose(
         rot = se3.axis_angle_from_R(Tq[:3, :3] @ T[:3, :3].T)
         return np.concatenate([rot, Tq[:3, 3] - T[:3, 3]])
 
-    L = _jacobian(local, p, steps)
+    L = jacobian(local, p, steps)
     return PoseEstimate(
         "plane", T, reprojection_rms(T, obj, img, K), tuple(corners), L @ cov_p @ L.T
     )
@@ -238,7 +240,7 @@ def propagate(f, T: np.ndarray, cov_delta: np.ndarray) -> tuple[np.ndarray, np.n
         drpy = (se3.rpy_from_R(Td[:3, :3]) - rpy0 + np.pi) % (2 * np.pi) - np.pi
         return np.concatenate([Td[:3, 3] - T0[:3, 3], drpy])
 
-    G = _jacobian(g, np.zeros(6), np.array([1e-6] * 3 + [1e-3] * 3))
+    G = jacobian(g, np.zeros(6), DELTA_STEPS)
     cov = G @ cov_delta @ G.T
     sigma = np.sqrt(np.clip(np.diag(cov), 0, None))
     return sigma[:3], sigma[3:]

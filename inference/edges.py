@@ -1,0 +1,312 @@
+"""Refining a unit's pose against the outline of its top plate in the image.
+
+Four corners hold little of a plate's pose: a few tenths of a pixel on each moves the
+tilt by tenths of a degree. The plate's outline holds far more, hundreds of points along
+four straight edges. From a first pose (PnP on the corners), each round projects the
+plate's silhouette into the image, finds the image's edge along the silhouette's normal
+at every sample point (the peak of the intensity gradient, to a fraction of a pixel),
+and moves the 6-DoF pose by Gauss-Newton until the silhouette lies on those edges:
+robust (Huber) weights, the corners found as a weak prior (so that a pose stays
+determined when an edge is hidden), the search narrowed each round.
+
+The silhouette. The top plate's flat face is [0, W] x [0, D] at z = 0 in the object
+frame (its corners are the labelled ones); the sheet bends down over the edge radius r
+into a lip (configs/products.yaml). Across an edge, with n its outward normal and z up,
+a ray from the camera that meets the edge at angle theta from the vertical (theta > 0:
+the camera is on the plate's side of the edge) grazes the bend at
+
+    P + r cos(theta) n + r (sin(theta) - 1) z,     P the point of the edge at z = 0,
+
+so the outline lies r cos(theta) outside the top face, a little below it. Where the
+camera sees an edge from outside (theta < 0), the lip's face and the body beneath it
+show, and the plate's outline is not the image's edge there: those points are not used.
+
+Pixels: the image's own (distorted) pixels, OpenCV's convention; the camera (K, dist) at
+the image's size. Lengths in mm, angles in rad.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from inference.pose import PoseError, perturb
+from mixline import se3
+from mixline.config import Product
+
+#: The top plate's edges between its corners TL, TR, BR, BL: (name, start, end, outward
+#: normal), as fractions of (W, D).
+EDGES = (
+    ("back", (0, 1), (1, 1), (0, 1)),
+    ("right", (1, 1), (1, 0), (1, 0)),
+    ("front", (1, 0), (0, 0), (0, -1)),
+    ("left", (0, 0), (0, 1), (-1, 0)),
+)
+Z_UP = np.array([0.0, 0.0, 1.0])
+#: Huber's threshold, in robust standard deviations of the edge residuals.
+HUBER_K = 1.5
+#: The residual scale is never taken below this (px): exact edges would weigh too much.
+MIN_SCALE_PX = 0.05
+
+
+@dataclass(frozen=True)
+class PlateEdge:
+    """Sample points along one edge of the top face: xyz_mm (N, 3) at z = 0, object
+    frame; normal (3,) the outward horizontal normal."""
+
+    name: str
+    xyz_mm: np.ndarray
+    normal: np.ndarray
+
+
+@dataclass
+class EdgeFit:
+    """The refined pose and how well the outline fits.
+
+    T_eth_object (4, 4) mm. points: sample points used per edge (by name). rms_px: RMS
+    of the normal distances of the used points after the fit; scale_px, their robust
+    standard deviation. cov_delta (6, 6): covariance of the local perturbation
+    (inference.pose) from that scale (rad^2, mm^2), a lower bound: edge errors along one
+    edge are not independent.
+    """
+
+    T_eth_object: np.ndarray
+    points: dict[str, int]
+    rms_px: float
+    scale_px: float
+    cov_delta: np.ndarray
+
+
+def plate_edges(
+    product: Product, spacing_mm: float = 4.0, margin_mm: float = 20.0
+) -> list[PlateEdge]:
+    """The four edges of the top face, sampled every ``spacing_mm`` and ``margin_mm``
+    clear of the corners (where the bend turns round and the outline is not straight)."""
+    W, D = product.width_mm, product.depth_mm
+    edges = []
+    for name, a, b, n in EDGES:
+        A = np.array([a[0] * W, a[1] * D, 0.0])
+        B = np.array([b[0] * W, b[1] * D, 0.0])
+        length = float(np.linalg.norm(B - A))
+        margin = min(margin_mm, length / 4)
+        s = np.linspace(
+            margin, length - margin, max(2, int((length - 2 * margin) / spacing_mm) + 1)
+        )
+        edges.append(PlateEdge(name, A + (s / length)[:, None] * (B - A), np.array([*n, 0.0])))
+    return edges
+
+
+def silhouette(
+    T_eth_object: np.ndarray, xyz_mm: np.ndarray, normal: np.ndarray, radius_mm: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """Points P (N, 3) of an edge of the top face (object frame, mm) with outward normal
+    (3,) or (N, 3) -> (the outline the camera sees there (N, 3), object frame, mm; theta (N,) rad,
+    the ray's angle from the vertical across the edge, > 0 from the plate's side)."""
+    camera_mm = se3.invert(T_eth_object)[:3, 3]
+    v = camera_mm - xyz_mm
+    theta = np.arctan2(-np.sum(v * normal, axis=-1), v @ Z_UP)
+    out = (
+        xyz_mm
+        + radius_mm * np.cos(theta)[:, None] * normal
+        + radius_mm * (np.sin(theta) - 1.0)[:, None] * Z_UP
+    )
+    return out, theta
+
+
+def edge_offsets(
+    image: np.ndarray, uv_px: np.ndarray, normal_px: np.ndarray, search_px: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """Where the image's edge lies along each normal: (offset_px (N,), from uv_px along
+    normal_px (N, 2), unit vectors; strength (N,), the gradient there, per pixel, in the
+    image's units; 0 where no edge of the edge's polarity lies within +/- search_px).
+
+    image: (H, W) float32, smoothed. The profile is sampled a whole pixel apart (finer
+    steps only sample the bilinear interpolation, whose gradient is flat between pixel
+    centres) and the gradient's peak placed by a parabola through its three samples: a
+    up to 0.07 px off at worst, on an edge along the pixel grid. The
+    polarity (brighter inside or outside) is the majority's over the N points, so a
+    point where the plate meets a brighter neighbour finds no edge rather than a
+    wrong one."""
+    offsets = np.arange(-np.ceil(search_px), np.ceil(search_px) + 0.5)
+    xy = uv_px[:, None, :] + offsets[None, :, None] * normal_px[:, None, :]
+    xy = xy.astype(np.float32)
+    profile = cv2.remap(
+        image, xy[..., 0], xy[..., 1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE
+    )
+    grad = -np.gradient(profile, axis=1)  # falling outwards: positive
+    if np.sum(grad) < 0:
+        grad = -grad
+    k = np.argmax(grad[:, 1:-1], axis=1) + 1
+    i = np.arange(len(k))
+    g0, g1, g2 = grad[i, k - 1], grad[i, k], grad[i, k + 1]
+    curvature = g0 - 2 * g1 + g2
+    peak = (curvature < 0) & (g1 > 0)
+    sub = np.zeros(len(k))
+    sub[peak] = 0.5 * (g0 - g2)[peak] / curvature[peak]
+    offset = offsets[k] + np.clip(sub, -0.5, 0.5)
+    return offset, np.where(peak, g1, 0.0)
+
+
+def project_with_jacobian(
+    T_eth_object: np.ndarray, xyz_mm: np.ndarray, K: np.ndarray, dist: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Object points (N, 3), mm -> (distorted pixels uv (N, 2); J (N, 2, 6), d uv / d delta
+    of the pose perturb(T_eth_object, delta) at delta = 0: rotation (rad), then mm)."""
+    R, t = T_eth_object[:3, :3], T_eth_object[:3, 3]
+    rotated = np.asarray(xyz_mm, float) @ R.T
+    cam = rotated + t
+    if np.any(cam[:, 2] <= 0):
+        raise PoseError("the top plate lies behind the camera for this pose")
+    uv, jac = cv2.projectPoints(
+        cam.reshape(-1, 1, 3),
+        np.zeros(3),
+        np.zeros(3),
+        np.asarray(K, float),
+        np.asarray(dist, float),
+    )
+    d_cam = jac[:, 3:6].reshape(-1, 2, 3)  # d uv / d (camera-frame point)
+    x, y, z = rotated.T
+    zero = np.zeros_like(x)
+    # d cam / d rotation = -[R p]x (the rotation is applied on the left, about the origin)
+    minus_skew = np.stack(
+        [np.stack([zero, z, -y], -1), np.stack([-z, zero, x], -1), np.stack([y, -x, zero], -1)], 1
+    )
+    return uv.reshape(-1, 2), np.concatenate([d_cam @ minus_skew, d_cam], axis=2)
+
+
+@dataclass
+class _Observed:
+    """One round's edge points: on the top face P (N, 3) with outward normals (N, 3),
+    object frame; where the image's edge was found, uv (N, 2), and the image normal
+    there (N, 2); points used per edge."""
+
+    P: np.ndarray
+    normal: np.ndarray
+    uv: np.ndarray
+    normal_px: np.ndarray
+    used: dict[str, int]
+
+
+def _observe(image, origin, T, edges, r, K, dist, search_px, min_contrast) -> _Observed:
+    """Look for the image's edge along the normal of each silhouette point; image is a
+    crop of the whole whose top-left pixel is at origin (2,)."""
+    h, w = image.shape
+    P, normal, uv_found, normal_found, used = [], [], [], [], {}
+    for edge in edges:
+        xyz, theta = silhouette(T, edge.xyz_mm, edge.normal, r)
+        seen = theta > 0
+        used[edge.name] = 0
+        if seen.sum() < 2:
+            continue
+        uv = project_with_jacobian(T, xyz[seen], K, dist)[0]
+        # The image normal: across the projected edge (not the projected normal, which
+        # perspective slants), pointing outwards.
+        along = project_with_jacobian(T, xyz[seen] + np.cross(Z_UP, edge.normal), K, dist)[0]
+        out = project_with_jacobian(T, xyz[seen] + edge.normal, K, dist)[0]
+        t = (along - uv) / np.linalg.norm(along - uv, axis=1, keepdims=True)
+        n_px = np.stack([-t[:, 1], t[:, 0]], axis=1)
+        n_px *= np.sign(np.sum(n_px * (out - uv), axis=1))[:, None]
+        local = uv - origin
+        margin = search_px + 1
+        inside = np.all((local > margin) & (local < [w - 1 - margin, h - 1 - margin]), axis=1)
+        offset, strength = edge_offsets(image, local, n_px, search_px)
+        good = inside & (strength >= min_contrast)
+        if good.sum() < max(5, seen.sum() // 5):  # the edge hidden or off the image
+            continue
+        used[edge.name] = int(good.sum())
+        P.append(edge.xyz_mm[seen][good])
+        normal.append(np.broadcast_to(edge.normal, (int(good.sum()), 3)))
+        uv_found.append(uv[good] + offset[good, None] * n_px[good])
+        normal_found.append(n_px[good])
+    if sum(used.values()) < 20:
+        raise PoseError("too little of the top plate's outline found to refine the pose")
+    cat = np.concatenate
+    return _Observed(cat(P), cat(normal), cat(uv_found), cat(normal_found), used)
+
+
+def _normal_equations(T, obs: _Observed, prior, r, K, dist, corner_sigma_px):
+    """Gauss-Newton's A, b, the edge residuals (px) and their robust scale at T."""
+    outline, _ = silhouette(T, obs.P, obs.normal, r)
+    uv, J = project_with_jacobian(T, outline, K, dist)
+    e = np.sum((uv - obs.uv) * obs.normal_px, axis=1)
+    Je = np.einsum("nk,nkj->nj", obs.normal_px, J)
+    scale = max(MIN_SCALE_PX, 1.4826 * float(np.median(np.abs(e))))
+    z = e / scale
+    weight = np.minimum(1.0, HUBER_K / np.maximum(np.abs(z), 1e-12))
+    A = Je.T @ (weight[:, None] * Je) / scale**2
+    b = Je.T @ (weight * e) / scale**2
+    if prior is not None:
+        xyz, uv_prior = prior
+        uv, J = project_with_jacobian(T, xyz, K, dist)
+        Jp = J.reshape(-1, 6) / corner_sigma_px
+        A = A + Jp.T @ Jp
+        b = b + Jp.T @ ((uv - uv_prior).ravel() / corner_sigma_px)
+    return A, b, e, scale
+
+
+def refine_pose(
+    image: np.ndarray,
+    K: np.ndarray,
+    dist: np.ndarray,
+    product: Product,
+    T_eth_object: np.ndarray,
+    corners_uv_px: np.ndarray | None = None,
+    corner_sigma_px: float = 2.0,
+    search_px: float = 8.0,
+    rounds: int = 4,
+    steps: int = 3,
+    smooth_px: float = 1.0,
+    min_contrast: float = 0.02,
+) -> EdgeFit:
+    """The pose T_eth_object (4, 4) moved to fit the top plate's outline in ``image``
+    (module docstring).
+
+    image: (H, W) float32 in [0, 1], grey, at the size of the camera (K, dist).
+    corners_uv_px: (4, 2) TL, TR, BR, BL found in the image, NaN rows for those not found,
+    or None: the prior, each with 1-sigma ``corner_sigma_px``. search_px: how far from
+    the first silhouette an edge is looked for; halved each round down to 2 px; steps:
+    Gauss-Newton steps per round. smooth_px: the Gaussian the image is smoothed with
+    first. min_contrast: the least gradient (image units per pixel) that counts as an
+    edge. Raises PoseError when too little of the outline is found to fit.
+    """
+    image = np.asarray(image, np.float32)
+    if image.ndim != 2:
+        raise ValueError(f"the image must be grey (H, W), got shape {image.shape}")
+    r = product.top_plate.edge_radius_mm
+    edges = plate_edges(product)
+    T = np.array(T_eth_object, float)
+    prior = None
+    if corners_uv_px is not None:
+        c = np.asarray(corners_uv_px, float).reshape(4, 2)
+        seen = np.all(np.isfinite(c), axis=1)
+        if seen.any():
+            prior = (product.top_plate_corners_mm[seen], c[seen])
+
+    # Only the plate's surroundings are smoothed and searched.
+    outline = np.concatenate([silhouette(T, e.xyz_mm, e.normal, r)[0] for e in edges])
+    uv = project_with_jacobian(T, outline, K, dist)[0]
+    pad = search_px + 3 * smooth_px + 4
+    h, w = image.shape
+    x0, y0 = np.clip(np.floor(uv.min(axis=0) - pad).astype(int), 0, [w, h])
+    x1, y1 = np.clip(np.ceil(uv.max(axis=0) + pad).astype(int) + 1, 0, [w, h])
+    if x1 - x0 < 8 or y1 - y0 < 8:
+        raise PoseError("the top plate lies outside the image for this pose")
+    crop = image[y0:y1, x0:x1]
+    if smooth_px > 0:
+        crop = cv2.GaussianBlur(crop, (0, 0), smooth_px)
+    origin = np.array([x0, y0], float)
+
+    search = float(search_px)
+    for _ in range(rounds):
+        obs = _observe(crop, origin, T, edges, r, K, dist, search, min_contrast)
+        for _ in range(steps):
+            A, b, _, _ = _normal_equations(T, obs, prior, r, K, dist, corner_sigma_px)
+            delta = -np.linalg.solve(A, b)
+            T = perturb(T, delta)
+            if np.all(np.abs(delta[:3]) < 1e-7) and np.all(np.abs(delta[3:]) < 1e-4):
+                break
+        search = max(2.0, search / 2)
+    A, _, e, scale = _normal_equations(T, obs, prior, r, K, dist, corner_sigma_px)
+    return EdgeFit(T, obs.used, float(np.sqrt(np.mean(e**2))), scale, np.linalg.pinv(A))

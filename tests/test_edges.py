@@ -1,0 +1,157 @@
+"""The pose refined against the top plate's outline (inference.edges)."""
+
+import cv2
+import numpy as np
+import pytest
+
+from inference.edges import (
+    edge_offsets,
+    plate_edges,
+    project_with_jacobian,
+    refine_pose,
+    silhouette,
+)
+from inference.pose import PoseError, perturb
+from mixline import se3
+from mixline.camera import project_points, scaled_camera
+from mixline.cell import Cell, T_belt_object_on_belt
+from mixline.config import load_catalogue
+
+CELL = Cell.load()
+PRODUCT = load_catalogue().get("compact-700")
+T_ETH_BELT = se3.compose(se3.invert(CELL.T_base_eth), CELL.T_base_belt)
+
+
+def _looking_down_at(xyz_mm):
+    """T_eth_object of a camera at object point xyz_mm, looking straight down."""
+    return se3.invert(se3.make_T(se3.Rx(np.pi), xyz_mm))
+
+
+def test_the_outline_is_where_the_rays_graze_the_bend():
+    r = 3.0
+    P = np.array([[100.0, 0.0, 0.0]])
+    front = np.array([0.0, -1.0, 0.0])
+    # From straight above the edge: the bend's outermost point, r out and r down.
+    out, theta = silhouette(_looking_down_at([100.0, 0.0, 1000.0]), P, front, r)
+    np.testing.assert_allclose(theta, [0.0], atol=1e-12)
+    np.testing.assert_allclose(out, [[100.0, -3.0, -3.0]], atol=1e-12)
+    # From 45 degrees on the plate's side: r cos 45 out, r (1 - sin 45) down.
+    out, theta = silhouette(_looking_down_at([100.0, 1000.0, 1000.0]), P, front, r)
+    np.testing.assert_allclose(theta, [np.pi / 4], atol=1e-12)
+    np.testing.assert_allclose(out, [[100.0, -3 / np.sqrt(2), 3 / np.sqrt(2) - 3]], atol=1e-12)
+    # From outside the edge: theta < 0 (the lip's face shows; such points are not used).
+    _, theta = silhouette(_looking_down_at([100.0, -500.0, 1000.0]), P, front, r)
+    assert theta[0] == pytest.approx(-np.arctan(0.5))
+
+
+def test_the_edges_run_round_the_plate_clear_of_the_corners():
+    edges = plate_edges(PRODUCT, spacing_mm=5.0, margin_mm=20.0)
+    W, D = PRODUCT.width_mm, PRODUCT.depth_mm
+    assert [e.name for e in edges] == ["back", "right", "front", "left"]
+    for e in edges:
+        ahead = e.xyz_mm + 10 * e.normal  # outwards: off the top face
+        assert np.all((ahead[:, 0] < 0) | (ahead[:, 0] > W) | (ahead[:, 1] < 0) | (ahead[:, 1] > D))
+        to_corner = np.linalg.norm(e.xyz_mm[:, None, :] - PRODUCT.top_plate_corners_mm, axis=2)
+        assert to_corner.min() == pytest.approx(20.0)
+    assert len(edges[0].xyz_mm) == int((W - 40) / 5) + 1
+
+
+def test_the_pose_jacobian_matches_finite_differences():
+    T = T_ETH_BELT @ T_belt_object_on_belt(PRODUCT, np.array([150.0, -80.0]), 0.6)
+    K, dist = CELL.guidance.K, CELL.guidance.dist
+    xyz = np.array([[0.0, 0.0, 0.0], [700.0, 285.0, 0.0], [350.0, -3.0, -2.0]])
+    uv, J = project_with_jacobian(T, xyz, K, dist)
+    np.testing.assert_allclose(uv, project_points(se3.transform_points(T, xyz), K, dist))
+    for i, h in enumerate([1e-6] * 3 + [1e-3] * 3):
+        d = np.zeros(6)
+        d[i] = h
+        plus = project_with_jacobian(perturb(T, d), xyz, K, dist)[0]
+        minus = project_with_jacobian(perturb(T, -d), xyz, K, dist)[0]
+        np.testing.assert_allclose(J[:, :, i], (plus - minus) / (2 * h), rtol=1e-5, atol=1e-6)
+
+
+def _step_image(edge_u: float, inside: float, outside: float, size=(40, 48)):
+    """A vertical edge at u = edge_u (pixel centres at integers): each pixel holds the
+    area-weighted mean of the two sides, plate (inside) to the left."""
+    u = np.arange(size[1])
+    left = np.clip(edge_u - (u - 0.5), 0.0, 1.0)  # the share of each pixel left of the edge
+    row = left * inside + (1 - left) * outside
+    return np.tile(row, (size[0], 1)).astype(np.float32)
+
+
+@pytest.mark.parametrize("inside, outside", [(0.8, 0.2), (0.2, 0.9)])
+@pytest.mark.parametrize("edge_u", [20.0, 20.15, 20.3, 20.5, 20.85])
+def test_an_edge_is_found_to_a_fifteenth_of_a_pixel_either_way_round(edge_u, inside, outside):
+    image = cv2.GaussianBlur(_step_image(edge_u, inside, outside), (0, 0), 1.0)
+    uv = np.stack([np.full(11, 18.6), np.arange(15.0, 26.0)], axis=1)
+    normal = np.tile([1.0, 0.0], (11, 1))
+    offset, strength = edge_offsets(image, uv, normal, search_px=4.0)
+    # Along the pixel grid, the worst case (pixel locking): up to 0.07 px.
+    np.testing.assert_allclose(offset, edge_u - 18.6, atol=0.07)
+    assert np.all(strength > 0.1)
+    _, strength = edge_offsets(np.full((40, 48), 0.5, np.float32), uv, normal, 4.0)
+    assert np.all(strength == 0)
+
+
+def _render_plate(T, K, size, supersample=8, inside=0.8, outside=0.25, blur_px=0.7):
+    """The top plate through a lens without distortion, where each edge's outline is a
+    straight line: every pixel the share of its supersample x supersample points inside
+    all four lines (an exact area to 1 / supersample^2), then blurred."""
+    lines = []
+    for e in plate_edges(PRODUCT, spacing_mm=10.0, margin_mm=0.0):
+        out, theta = silhouette(T, e.xyz_mm, e.normal, PRODUCT.top_plate.edge_radius_mm)
+        assert np.all(theta > 0), "the test wants the camera above the plate"
+        uv = project_points(se3.transform_points(T, out[[0, -1]]), K, np.zeros(5))
+        inward = project_points(
+            se3.transform_points(T, [e.xyz_mm[0] - e.normal * 50]), K, np.zeros(5)
+        )[0]
+        a, b = uv[1] - uv[0], inward - uv[0]
+        sign = np.sign(a[0] * b[1] - a[1] * b[0])
+        lines.append((uv[0], a, sign))
+    w, h = size
+    step = (np.arange(supersample) + 0.5) / supersample - 0.5
+    v = (np.arange(h)[:, None] + step).reshape(h, supersample, 1, 1)
+    u = (np.arange(w)[:, None] + step).reshape(1, 1, w, supersample)
+    mask = np.ones((h, supersample, w, supersample), bool)
+    for p, a, sign in lines:
+        mask &= sign * (a[0] * (v - p[1]) - a[1] * (u - p[0])) > 0
+    image = outside + (inside - outside) * mask.mean(axis=(1, 3))
+    return cv2.GaussianBlur(image.astype(np.float32), (0, 0), blur_px)
+
+
+def _centred_unit():
+    """A unit under the camera, slightly tilted, every edge seen from the plate's side."""
+    T_belt = T_belt_object_on_belt(PRODUCT, np.array([-10.0, 60.0]), np.radians(20.0))
+    c = np.array([PRODUCT.width_mm / 2, PRODUCT.depth_mm / 2, 0.0])
+    tilt = se3.compose(
+        se3.translation(c),
+        se3.make_T(se3.R_from_rpy(np.radians([0, 0.4, -0.7])), [0, 0, 0]),
+        se3.translation(-c),
+    )
+    return se3.compose(T_ETH_BELT, T_belt, tilt)
+
+
+def test_the_pose_is_recovered_from_the_outline_far_better_than_it_started():
+    camera = scaled_camera(CELL.guidance, 0.25)
+    K, size = camera.K, (camera.width_px, camera.height_px)
+    T = _centred_unit()
+    image = _render_plate(T, K, size)
+    start = perturb(T, np.r_[np.radians([0.3, -0.2, 0.25]), [2.0, -3.0, 4.0]])
+    fit = refine_pose(image, K, np.zeros(5), PRODUCT, start, search_px=6.0)
+    d_mm, a_rad = se3.pose_difference(fit.T_eth_object, T)
+    assert d_mm < 0.1 and np.degrees(a_rad) < 0.01, (d_mm, np.degrees(a_rad))
+    assert set(fit.points) == {"back", "right", "front", "left"}
+    assert min(fit.points.values()) > 30 and fit.rms_px < 0.05
+    # The corners' prior pulls only as hard as its sigma says.
+    corners = project_points(
+        se3.transform_points(start, PRODUCT.top_plate_corners_mm), K, np.zeros(5)
+    )
+    fit = refine_pose(image, K, np.zeros(5), PRODUCT, start, corners, 5.0, 6.0)
+    assert se3.pose_difference(fit.T_eth_object, T)[0] < 0.3
+
+
+def test_no_outline_no_pose():
+    camera = scaled_camera(CELL.guidance, 0.5)
+    blank = np.full((camera.height_px, camera.width_px), 0.4, np.float32)
+    with pytest.raises(PoseError, match="outline"):
+        refine_pose(blank, camera.K, camera.dist, PRODUCT, _centred_unit())
