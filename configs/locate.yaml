@@ -6,7 +6,12 @@ working_width_px: 648     # the network's input: the guidance image resized to t
 # 1-sigma of a corner at the working resolution, for the targets' uncertainty
 # (the reference model's median error on held-out images, see the README).
 corner_sigma_px: 0.5
-pose: auto                # auto, pnp (the paper's, 6-DoF) or plane (on the belt, x, y, yaw)
+# The pose: pnp (the paper's, 6-DoF from the 4 corners), plane (on the belt: x, y, yaw
+# from 2 or more corners), edges (6-DoF, PnP's or the plane's refined on the top plate's
+# outline in the image; needs the outline), or auto: edges where the outline is found,
+# else plane. All that could be computed are reported.
+pose: auto
+outline_search_px: 2.0    # how far (working pixels) from the first pose the outline is sought
 max_tilt_deg: 2.0         # a unit tilted more is not seated flat: no targets
 size_tolerance_mm: 15.0   # the top plate as measured vs the product type's width and depth
 min_corners: 2            # fewer found: no targets (the plane pose needs 2)

@@ -29,6 +29,7 @@ import numpy as np
 from pydantic import Field
 
 from inference.decode import THRESHOLD, decode
+from inference.edges import refine_pose
 from inference.pose import (
     PoseError,
     PoseEstimate,
@@ -36,6 +37,7 @@ from inference.pose import (
     plate_size_mm,
     pnp,
     propagate,
+    reprojection_rms,
     size_error_mm,
     tilt_rad,
 )
@@ -62,7 +64,8 @@ class LocateConfig(Strict):
     threads: Annotated[int, Field(ge=0)] = 0
     working_width_px: Annotated[int, Field(ge=32)] = 648
     corner_sigma_px: Annotated[float, Field(gt=0)] = 0.5
-    pose: Literal["auto", "pnp", "plane"] = "auto"
+    pose: Literal["auto", "pnp", "plane", "edges"] = "auto"
+    outline_search_px: Annotated[float, Field(gt=0)] = 2.0
     max_tilt_deg: Annotated[float, Field(gt=0)] = 2.0
     size_tolerance_mm: Annotated[float, Field(gt=0)] = 15.0
     min_corners: Annotated[int, Field(ge=2, le=4)] = 2
@@ -120,6 +123,21 @@ def image_camera(camera: Camera, width_px: int, height_px: int) -> Camera:
 
 
 @dataclass
+class Found:
+    """What the network found in one image: uv_px (4, 2) the corners in the image's
+    (distorted) pixels, NaN where not found; score (4,); the camera at the image's size;
+    r, the resize factor to the working resolution; timing_ms per stage; grey (H, W)
+    float32, the image itself (the outline is fitted in it)."""
+
+    uv_px: np.ndarray
+    score: np.ndarray
+    camera: Camera
+    r: float
+    timing_ms: dict[str, float]
+    grey: np.ndarray
+
+
+@dataclass
 class Location:
     """The plain result of one image (see to_json for the schema's keys).
 
@@ -160,6 +178,7 @@ class Location:
                 "reprojection_error_px": p.reprojection_error_px,
                 "corners": [CORNER_NAMES[k] for k in p.corners],
             }
+            | ({"outline": p.outline} if p.outline is not None else {})
             for m, p in self.poses.items()
         }
         return {
@@ -208,18 +227,19 @@ class Locator:
         scale = config.working_width_px / cell.guidance.width_px
         self.working_hw = (round(cell.guidance.height_px * scale), config.working_width_px)
 
-    def corners(self, image: Any) -> tuple[np.ndarray, np.ndarray, Camera, float, dict]:
-        """Corners of one image: (uv_px (4, 2) image pixels, score (4,), the image's
-        camera, the resize factor r, timing in ms)."""
+    def corners(self, image: Any) -> Found:
+        """The corners the network finds in one image (LocateInputError for an image
+        the pipeline cannot take)."""
         t0 = time.perf_counter()
         grey = as_grey(image)
         h, w = grey.shape
         camera = image_camera(self.cell.guidance, w, h)
         wh, ww = self.working_hw
+        work = grey
         if (h, w) != (wh, ww):
             interp = cv2.INTER_AREA if w > ww else cv2.INTER_LINEAR
-            grey = cv2.resize(grey, (ww, wh), interpolation=interp)
-        x = np.pad(grey, ((0, (-wh) % MULTIPLE), (0, (-ww) % MULTIPLE)))[None, None]
+            work = cv2.resize(grey, (ww, wh), interpolation=interp)
+        x = np.pad(work, ((0, (-wh) % MULTIPLE), (0, (-ww) % MULTIPLE)))[None, None]
         t1 = time.perf_counter()
         out = self.network(x)
         t2 = time.perf_counter()
@@ -230,14 +250,14 @@ class Locator:
         uv = (peaks.uv_px[0] + 0.5) / r - 0.5
         t3 = time.perf_counter()
         timing = {"preprocess": t1 - t0, "network": t2 - t1, "decode": t3 - t2}
-        return uv, peaks.score[0], camera, float(r[0]), {k: 1000 * v for k, v in timing.items()}
+        ms = {k: 1000 * v for k, v in timing.items()}
+        return Found(uv, peaks.score[0], camera, float(r[0]), ms, grey)
 
     def locate(self, image: Any, product: Product) -> Location:
         """The unit of type ``product`` in ``image``: a Location (never raises for what
         the image shows; LocateInputError for an image it cannot take)."""
         t_start = time.perf_counter()
-        found = self.corners(image)
-        return self.from_corners(*found, product, t_start)
+        return self.from_corners(self.corners(image), product, t_start)
 
     def locate_any(self, image: Any, products: list[Product]) -> Location:
         """The unit in ``image`` when its type is not known: the network runs once and
@@ -246,7 +266,7 @@ class Locator:
         reason)."""
         t_start = time.perf_counter()
         found = self.corners(image)
-        results = [self.from_corners(*found, p, t_start) for p in products]
+        results = [self.from_corners(found, p, t_start) for p in products]
 
         def mismatch(loc: Location, p: Product) -> float:
             if loc.plate_size_mm is None:
@@ -266,21 +286,15 @@ class Locator:
         return best
 
     def from_corners(
-        self,
-        uv: np.ndarray,
-        score: np.ndarray,
-        camera: Camera,
-        r: float,
-        timing: dict,
-        product: Product,
-        t_start: float | None = None,
+        self, found: Found, product: Product, t_start: float | None = None
     ) -> Location:
         """The rest of the pipeline from corners() onwards, for one product type."""
         t_start = time.perf_counter() if t_start is None else t_start
-        timing = dict(timing)
+        timing = dict(found.timing_ms)
+        uv, score = found.uv_px, found.score
         loc = Location(False, "", product.name, uv, score, score > THRESHOLD, timing_ms=timing)
         t0 = time.perf_counter()
-        self._pose(loc, camera, r, product)
+        self._pose(loc, found, product)
         timing["pose"] = 1000 * (time.perf_counter() - t0)
         if loc.located:
             t0 = time.perf_counter()
@@ -289,8 +303,9 @@ class Locator:
         timing["total"] = 1000 * (time.perf_counter() - t_start)
         return loc
 
-    def _pose(self, loc: Location, camera: Camera, r: float, product: Product) -> None:
+    def _pose(self, loc: Location, found: Found, product: Product) -> None:
         cfg = self.config
+        camera = found.camera
         seen = [k for k in range(4) if loc.found[k]]
         missing = [CORNER_NAMES[k] for k in range(4) if not loc.found[k]]
         if len(seen) == 0:
@@ -305,20 +320,30 @@ class Locator:
             loc.reason = problem
             return
         obj = product.top_plate_corners_mm
-        sigma = cfg.corner_sigma_px / r  # in the image's pixels
+        sigma = cfg.corner_sigma_px / found.r  # in the image's pixels
         height = product.height_mm
         try:
             if len(seen) == 4:  # PnP needs no height: it tells a unit that is not flat
                 loc.poses["pnp"] = pnp(obj, ideal, camera.K, sigma)
-                loc.tilt_deg = float(
-                    np.degrees(tilt_rad(loc.poses["pnp"].T_eth_object, self.T_eth_belt))
+            if cfg.pose != "pnp":
+                loc.poses["plane"] = plane_pose(
+                    obj[seen], ideal[seen], camera.K, self.T_eth_belt, height, sigma, tuple(seen)
                 )
+            if cfg.pose in ("auto", "edges"):
+                outline_problem = self._fit_outline(loc, found, product, seen, ideal, sigma)
+                if outline_problem and cfg.pose == "edges":
+                    loc.reason = f"the top plate's outline: {outline_problem}"
+                    return
+            six_dof = loc.poses.get("edges") or loc.poses.get("pnp")
+            if six_dof is not None:
+                loc.tilt_deg = float(np.degrees(tilt_rad(six_dof.T_eth_object, self.T_eth_belt)))
                 if loc.tilt_deg > cfg.max_tilt_deg:
                     loc.reason = (
                         f"not seated flat: tilted {loc.tilt_deg:.1f} deg "
                         f"(limit {cfg.max_tilt_deg:g})"
                     )
                     return
+            if len(seen) == 4:
                 loc.plate_size_mm = plate_size_mm(ideal, camera.K, self.T_eth_belt, height)
             # The spacing of the corners seen tells a wrong type (or a wrong label).
             loc.size_error_mm = size_error_mm(
@@ -336,14 +361,13 @@ class Locator:
                     "another type or a wrong label?"
                 )
                 return
-            if cfg.pose != "pnp":
-                loc.poses["plane"] = plane_pose(
-                    obj[seen], ideal[seen], camera.K, self.T_eth_belt, height, sigma, tuple(seen)
-                )
         except PoseError as exc:
             loc.reason = str(exc)
             return
-        method = "plane" if cfg.pose in ("auto", "plane") else "pnp"
+        if cfg.pose == "auto":
+            method = "edges" if "edges" in loc.poses else "plane"
+        else:
+            method = cfg.pose
         chosen = loc.poses[method]
         loc.located = True
         loc.pose_method = method
@@ -351,6 +375,45 @@ class Locator:
         loc.reprojection_error_px = chosen.reprojection_error_px
         if missing:
             loc.reason = f"from {len(seen)} corners ({', '.join(missing)} not found)"
+
+    def _fit_outline(
+        self,
+        loc: Location,
+        found: Found,
+        product: Product,
+        seen: list[int],
+        ideal: np.ndarray,
+        sigma_px: float,
+    ) -> str:
+        """Refine the PnP pose (the plane pose with fewer corners) against the top
+        plate's outline in the image (inference.edges): loc.poses["edges"], or why not."""
+        start = loc.poses.get("pnp") or loc.poses["plane"]
+        camera = found.camera
+        prior = np.full((4, 2), np.nan)
+        prior[seen] = loc.uv_px[seen]
+        try:
+            fit = refine_pose(
+                found.grey,
+                camera.K,
+                camera.dist,
+                product,
+                start.T_eth_object,
+                prior,
+                corner_sigma_px=sigma_px,
+                search_px=self.config.outline_search_px / found.r,
+            )
+        except PoseError as exc:
+            return str(exc)
+        obj = product.top_plate_corners_mm
+        loc.poses["edges"] = PoseEstimate(
+            "edges",
+            fit.T_eth_object,
+            reprojection_rms(fit.T_eth_object, obj[seen], ideal[seen], camera.K),
+            tuple(seen),
+            fit.cov_delta,
+            outline={"points": fit.points, "rms_px": fit.rms_px},
+        )
+        return ""
 
     def _targets(self, loc: Location, product: Product) -> None:
         cell = self.cell

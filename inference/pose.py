@@ -42,13 +42,15 @@ class PoseError(ValueError):
 class PoseEstimate:
     """One pose of the unit and how well it explains the corners.
 
-    method: "pnp" or "plane". T_eth_object: (4, 4), mm.
+    method: "pnp", "plane" or "edges" (refined on the outline, inference.edges).
+    T_eth_object: (4, 4), mm.
     reprojection_error_px: RMS distance of the projected model corners from the
     measured ones, over ``corners`` (indices into TL, TR, BR, BL).
     cov_delta: (6, 6) covariance of the local perturbation (module docstring) for the
     sigma_px it was computed with (rad^2, mm^2).
     alternative_error_px: (pnp) the reprojection error of IPPE's other solution, or None:
     after refinement if it stayed a distinct pose, else before (the refinement merged it).
+    outline: (edges) how the top plate's outline fitted: points per edge, rms_px.
     """
 
     method: str
@@ -57,6 +59,7 @@ class PoseEstimate:
     corners: tuple[int, ...]
     cov_delta: np.ndarray
     alternative_error_px: float | None = None
+    outline: dict | None = None
 
 
 def perturb(T: np.ndarray, delta: np.ndarray) -> np.ndarray:

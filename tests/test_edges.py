@@ -3,6 +3,7 @@
 import cv2
 import numpy as np
 import pytest
+from plate_image import render_plate
 
 from inference.edges import (
     edge_offsets,
@@ -93,32 +94,6 @@ def test_an_edge_is_found_to_a_fifteenth_of_a_pixel_either_way_round(edge_u, ins
     assert np.all(strength == 0)
 
 
-def _render_plate(T, K, size, supersample=8, inside=0.8, outside=0.25, blur_px=0.7):
-    """The top plate through a lens without distortion, where each edge's outline is a
-    straight line: every pixel the share of its supersample x supersample points inside
-    all four lines (an exact area to 1 / supersample^2), then blurred."""
-    lines = []
-    for e in plate_edges(PRODUCT, spacing_mm=10.0, margin_mm=0.0):
-        out, theta = silhouette(T, e.xyz_mm, e.normal, PRODUCT.top_plate.edge_radius_mm)
-        assert np.all(theta > 0), "the test wants the camera above the plate"
-        uv = project_points(se3.transform_points(T, out[[0, -1]]), K, np.zeros(5))
-        inward = project_points(
-            se3.transform_points(T, [e.xyz_mm[0] - e.normal * 50]), K, np.zeros(5)
-        )[0]
-        a, b = uv[1] - uv[0], inward - uv[0]
-        sign = np.sign(a[0] * b[1] - a[1] * b[0])
-        lines.append((uv[0], a, sign))
-    w, h = size
-    step = (np.arange(supersample) + 0.5) / supersample - 0.5
-    v = (np.arange(h)[:, None] + step).reshape(h, supersample, 1, 1)
-    u = (np.arange(w)[:, None] + step).reshape(1, 1, w, supersample)
-    mask = np.ones((h, supersample, w, supersample), bool)
-    for p, a, sign in lines:
-        mask &= sign * (a[0] * (v - p[1]) - a[1] * (u - p[0])) > 0
-    image = outside + (inside - outside) * mask.mean(axis=(1, 3))
-    return cv2.GaussianBlur(image.astype(np.float32), (0, 0), blur_px)
-
-
 def _centred_unit():
     """A unit under the camera, slightly tilted, every edge seen from the plate's side."""
     T_belt = T_belt_object_on_belt(PRODUCT, np.array([-10.0, 60.0]), np.radians(20.0))
@@ -135,7 +110,7 @@ def test_the_pose_is_recovered_from_the_outline_far_better_than_it_started():
     camera = scaled_camera(CELL.guidance, 0.25)
     K, size = camera.K, (camera.width_px, camera.height_px)
     T = _centred_unit()
-    image = _render_plate(T, K, size)
+    image = render_plate(PRODUCT, T, K, np.zeros(5), size)
     start = perturb(T, np.r_[np.radians([0.3, -0.2, 0.25]), [2.0, -3.0, 4.0]])
     fit = refine_pose(image, K, np.zeros(5), PRODUCT, start, search_px=6.0)
     d_mm, a_rad = se3.pose_difference(fit.T_eth_object, T)

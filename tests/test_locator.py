@@ -3,6 +3,7 @@ pose choice and targets, with a stand-in network whose peaks are placed by hand.
 
 import numpy as np
 import pytest
+from plate_image import render_plate
 
 from inference.locator import (
     LocateConfig,
@@ -166,3 +167,27 @@ def test_mirrored_corners_are_refused():
     uv = _seen(_unit())[[1, 0, 3, 2]]  # TL <-> TR, BR <-> BL: a mirror image
     loc = Locator(CELL, PeaksAt(uv)).locate(_blank(), LARGE)
     assert not loc.located and "wrong way" in loc.reason
+
+
+def test_the_outline_refines_the_pose_far_past_the_corners():
+    """Corners half a working pixel off leave PnP millimetres out; the plate's outline,
+    drawn exactly in the image, brings the pose back to a few hundredths of one."""
+    T = _unit(xy=(20.0, -20.0), yaw_deg=28.0, tilt_deg=0.6)
+    image = render_plate(LARGE, T, WORK.K, WORK.dist, (WORK.width_px, WORK.height_px))
+    uv = _seen(T) + np.array([[0.5, -0.4], [-0.5, 0.3], [0.4, 0.5], [-0.3, -0.5]])
+    loc = Locator(CELL, PeaksAt(uv)).locate((image * 255).round().astype(np.uint8), LARGE)
+    assert (
+        loc.located and loc.pose_method == "edges" and set(loc.poses) == {"pnp", "plane", "edges"}
+    )
+    d_pnp, a_pnp = se3.pose_difference(loc.poses["pnp"].T_eth_object, T)
+    d_mm, a_rad = se3.pose_difference(loc.T_eth_object, T)
+    assert d_pnp > 2.0 and np.degrees(a_pnp) > 0.2  # what the corners alone give
+    assert d_mm < 0.3 and np.degrees(a_rad) < 0.02, (d_mm, np.degrees(a_rad))
+    assert loc.tilt_deg == pytest.approx(0.6, abs=0.02)
+    outline = loc.to_json()["poses"]["edges"]["outline"]
+    assert set(outline["points"]) == {"back", "right", "front", "left"} and outline["rms_px"] < 0.1
+    # Without an outline in the image: "auto" falls back on the plane; "edges" says why not.
+    auto = Locator(CELL, PeaksAt(uv)).locate(_blank(), LARGE)
+    assert auto.located and auto.pose_method == "plane" and "edges" not in auto.poses
+    strict = Locator(CELL, PeaksAt(uv), LocateConfig(pose="edges")).locate(_blank(), LARGE)
+    assert not strict.located and strict.reason.startswith("the top plate's outline: too little")
