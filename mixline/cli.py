@@ -328,6 +328,18 @@ def build_parser() -> argparse.ArgumentParser:
     lo.add_argument(
         "--overlay", type=Path, metavar="OUT.png", help="draw the result (a folder for several)"
     )
+    le = sub.add_parser(
+        "locate-eval", help="the locate pipeline's poses on a labelled synthetic set vs the truth"
+    )
+    le.add_argument(
+        "--data", type=Path, required=True, metavar="DIR", help="mixline synth's output"
+    )
+    le.add_argument("--model", type=Path, help="ONNX or checkpoint (default: locate.yaml's)")
+    le.add_argument(
+        "--config", type=Path, default=CONFIG_DIR / "locate.yaml", help="locate config (YAML)"
+    )
+    le.add_argument("--json", type=Path, metavar="OUT", help="also write the results here")
+    le.add_argument("--limit", type=int, help="only the first N images")
     ex = sub.add_parser("export", help="a checkpoint as an ONNX file, checked in onnxruntime")
     ex.add_argument("--checkpoint", type=Path, default=REFERENCE_MODEL, help="checkpoint (.pt)")
     ex.add_argument("--out", type=Path, required=True, metavar="MODEL.onnx", help="ONNX file")
@@ -496,6 +508,28 @@ def cmd_locate(args: argparse.Namespace, cell: Cell, catalogue: Catalogue) -> li
     return results
 
 
+def cmd_locate_eval(args: argparse.Namespace, cell: Cell, catalogue: Catalogue) -> dict:
+    from inference.accuracy import AccuracyError, locate_accuracy
+    from inference.locator import LocateInputError, Locator, load_locate_config
+    from mixline.fileio import atomic_write_text
+    from train.evaluate import load_runner
+
+    if args.limit is not None and args.limit < 1:
+        raise UsageError(f"--limit must be at least 1, got {args.limit}")
+    config, model = load_locate_config(args.config)
+    locator = Locator(cell, load_runner(args.model or model, threads=config.threads), config)
+    try:
+        out = {
+            "model": str(args.model or model),
+            **locate_accuracy(locator, args.data, catalogue, limit=args.limit),
+        }
+    except (AccuracyError, LocateInputError) as exc:
+        raise UsageError(str(exc)) from None
+    if args.json:
+        atomic_write_text(args.json, _dumps(out) + "\n")
+    return out
+
+
 def _locate_text(results: list[dict]) -> str:
     """One image: indented JSON; several: one compact JSON object per line."""
     if len(results) == 1:
@@ -577,6 +611,7 @@ def main(argv: list[str] | None = None) -> int:
                 "identify": cmd_identify,
                 "targets": cmd_targets,
                 "locate": cmd_locate,
+                "locate-eval": cmd_locate_eval,
             }[args.command]
             out = handler(args, cell, catalogue)
             if args.command == "locate":

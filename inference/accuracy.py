@@ -1,0 +1,133 @@
+"""How well the locate pipeline places units: its poses against the rendered truth.
+
+A labelled folder (COCO keypoints as mixline synth writes it, with each unit's
+``T_eth_object``) is located image by image, the type given as the light screen would
+give it (the annotation's ``product``); images without a unit are located without a
+type (every type is tried), so that any target there is a false one. Errors are
+those of T_eth_object: the distance between the two origins (mm) and the angle of the
+rotation between them (deg), for the pose the pipeline chose and for every pose it
+computed (by method).
+"""
+
+from __future__ import annotations
+
+import json
+from collections import Counter
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from inference.locator import Locator
+from mixline import se3
+from mixline.config import Catalogue
+from mixline.progress import Progress
+
+
+class AccuracyError(ValueError):
+    """A folder that is not a labelled synthetic set (no poses, unknown types)."""
+
+
+def _stats(values: list[float]) -> dict | None:
+    if not values:
+        return None
+    v = np.asarray(values, float)
+    return {
+        "median": float(np.median(v)),
+        "p99": float(np.percentile(v, 99)),
+        "max": float(v.max()),
+    }
+
+
+def _summary(rows: list[dict]) -> dict:
+    """rows: one per image, {"located", "method", "errors": {method: (mm, deg)}, ...}."""
+    located = [r for r in rows if r["located"]]
+    by_method: dict[str, list] = {}
+    for r in rows:
+        for method, e in r["errors"].items():
+            by_method.setdefault(method, []).append(e)
+    chosen = [r["errors"][r["method"]] for r in located]
+    return {
+        "n": len(rows),
+        "located": len(located) / len(rows) if rows else None,
+        "position_mm": _stats([e[0] for e in chosen]),
+        "angle_deg": _stats([e[1] for e in chosen]),
+        "methods_used": dict(Counter(r["method"] for r in located)),
+        "by_method": {
+            m: {
+                "n": len(e),
+                "position_mm": _stats([x[0] for x in e]),
+                "angle_deg": _stats([x[1] for x in e]),
+            }
+            for m, e in sorted(by_method.items())
+        },
+        "reasons": dict(Counter(r["reason"] for r in rows if not r["located"]).most_common(8)),
+    }
+
+
+def locate_accuracy(
+    locator: Locator,
+    root: Path | str,
+    catalogue: Catalogue,
+    limit: int | None = None,
+    progress: bool = True,
+) -> dict:
+    """Locate every image of ``root`` (module docstring). Returns {"n_images",
+    "all_corners" (units with their four corners visible), "hidden_corner" (units with
+    one or more hidden), "no_unit" ({"n", "located"}: images without a unit where a unit
+    was located anyway), "ms_per_image" (median)}; each of the first two
+    {"n", "located" (share), "position_mm" and "angle_deg" ({median, p99, max} of the
+    chosen pose), "methods_used", "by_method", "reasons" (why not located)}."""
+    root = Path(root)
+    try:
+        coco = json.loads((root / "annotations.json").read_text())
+        images = coco["images"][:limit] if limit else coco["images"]
+        units = {a["image_id"]: a for a in coco["annotations"]}
+    except (OSError, json.JSONDecodeError, KeyError, TypeError) as exc:
+        raise AccuracyError(f"{root}: not a labelled set ({exc})") from None
+    products = list(catalogue.products)
+    groups: dict[str, list] = {"all_corners": [], "hidden_corner": []}
+    no_unit, ms = [], []
+    bar = Progress(len(images), "locate", unit="images") if progress else None
+    for im in images:
+        path = root / im["file_name"]
+        image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+        if image is None:
+            raise AccuracyError(f"{path}: not an image OpenCV can read")
+        unit = units.get(im["id"])
+        if unit is None:
+            loc = locator.locate_any(image, products)
+            no_unit.append(loc.located)
+        else:
+            if "T_eth_object" not in unit:
+                raise AccuracyError(
+                    f"{root}: image {im['id']} has no T_eth_object (not synthetic?)"
+                )
+            loc = locator.locate(image, catalogue.get(unit["product"]))
+            truth = np.asarray(unit["T_eth_object"], float)
+            errors = {}
+            for method, pose in loc.poses.items():
+                d_mm, a_rad = se3.pose_difference(pose.T_eth_object, truth)
+                errors[method] = (d_mm, float(np.degrees(a_rad)))
+            visible = np.asarray(unit["keypoints"]).reshape(4, 3)[:, 2] == 2
+            group = "all_corners" if visible.all() else "hidden_corner"
+            groups[group].append(
+                {
+                    "located": loc.located,
+                    "method": loc.pose_method,
+                    "errors": errors,
+                    "reason": loc.reason,
+                }
+            )
+        ms.append(loc.timing_ms["total"])
+        if bar:
+            bar.update()
+    if bar:
+        bar.close()
+    return {
+        "data": str(root),
+        "n_images": len(images),
+        **{g: _summary(rows) for g, rows in groups.items()},
+        "no_unit": {"n": len(no_unit), "located": int(sum(no_unit))},
+        "ms_per_image": float(np.median(ms)) if ms else None,
+    }

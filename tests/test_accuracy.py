@@ -1,0 +1,88 @@
+"""The locate pipeline's accuracy on a labelled folder (inference.accuracy)."""
+
+import json
+
+import cv2
+import numpy as np
+import pytest
+from plate_image import render_plate
+from test_locator import PeaksAt
+
+from inference.accuracy import AccuracyError, locate_accuracy
+from inference.locator import Locator
+from mixline import se3
+from mixline.camera import scaled_camera
+from mixline.cell import Cell, T_belt_object_on_belt
+from mixline.config import load_catalogue
+
+CELL = Cell.load()
+CATALOGUE = load_catalogue()
+LARGE = CATALOGUE.get("large-955")
+WORK = scaled_camera(CELL.guidance, 0.25)
+T_ETH_BELT = se3.compose(se3.invert(CELL.T_base_eth), CELL.T_base_belt)
+
+
+class Scripted(PeaksAt):
+    """Peaks at the next image's corners, one image per call."""
+
+    def __init__(self, per_image):
+        super().__init__(None)
+        self.per_image = list(per_image)
+
+    def __call__(self, x):
+        self.uv_px = self.per_image.pop(0)
+        return super().__call__(x)
+
+
+def _folder(tmp_path, units):
+    """A COCO folder: one image per entry of units, (T_eth_object, hidden corner) or None."""
+    (tmp_path / "images").mkdir()
+    images, annotations = [], []
+    size = (WORK.width_px, WORK.height_px)
+    for i, unit in enumerate(units):
+        name = f"images/{i:06d}.png"
+        image = np.full(size[::-1], 0.25, np.float32)
+        if unit is not None:
+            T, hidden = unit
+            image = render_plate(LARGE, T, WORK.K, WORK.dist, size)
+            uv = WORK.project(se3.transform_points(T, LARGE.top_plate_corners_mm))
+            vis = [1 if k == hidden else 2 for k in range(4)]
+            annotations.append(
+                {
+                    "id": i,
+                    "image_id": i,
+                    "category_id": 1,
+                    "product": LARGE.name,
+                    "keypoints": [x for k in range(4) for x in (*uv[k], vis[k])],
+                    "T_eth_object": T.tolist(),
+                }
+            )
+        cv2.imwrite(str(tmp_path / name), (image * 255).round().astype(np.uint8))
+        images.append({"id": i, "file_name": name, "width": size[0], "height": size[1]})
+    (tmp_path / "annotations.json").write_text(
+        json.dumps({"images": images, "annotations": annotations, "categories": [{"id": 1}]})
+    )
+    return tmp_path
+
+
+def test_poses_are_scored_against_the_truth_by_group(tmp_path):
+    T = se3.compose(T_ETH_BELT, T_belt_object_on_belt(LARGE, np.array([20.0, -20.0]), 0.5))
+    root = _folder(tmp_path, [(T, None), (T, 2), None])
+    uv = WORK.project(se3.transform_points(T, LARGE.top_plate_corners_mm))
+    off = np.array([[0.5, -0.4], [-0.5, 0.3], [0.4, 0.5], [-0.3, -0.5]])
+    hidden = [uv[0] + off[0], uv[1] + off[1], None, uv[3] + off[3]]
+    net = Scripted([uv + off, hidden, [None] * 4])
+    out = locate_accuracy(Locator(CELL, net), root, CATALOGUE, progress=False)
+    assert out["n_images"] == 3 and net.per_image == []
+    full, part = out["all_corners"], out["hidden_corner"]
+    assert full["n"] == 1 and full["located"] == 1.0 and full["methods_used"] == {"edges": 1}
+    assert full["position_mm"]["median"] < 0.3 and full["angle_deg"]["median"] < 0.02
+    assert full["by_method"]["pnp"]["position_mm"]["median"] > 1.0  # the corners alone
+    assert part["n"] == 1 and part["located"] == 1.0 and "pnp" not in part["by_method"]
+    assert part["position_mm"]["median"] < 0.5
+    assert out["no_unit"] == {"n": 1, "located": 0}
+
+
+def test_a_folder_without_poses_is_refused(tmp_path):
+    with pytest.raises(AccuracyError, match="not a labelled set"):
+        locate_accuracy(Locator(CELL, PeaksAt([None] * 4)), tmp_path, CATALOGUE, progress=False)
