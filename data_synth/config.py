@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Annotated
 
@@ -127,9 +128,11 @@ class SynthConfig(Strict):
 class SynthSetup:
     """A loaded synth config with the cell and catalogue it names (paths resolved)."""
 
-    def __init__(self, path: Path | str = CONFIG_DIR / "synth.yaml") -> None:
+    def __init__(
+        self, path: Path | str = CONFIG_DIR / "synth.yaml", overrides: Sequence[str] = ()
+    ) -> None:
         self.path = Path(path)
-        self.config: SynthConfig = load_model(SynthConfig, self.path)
+        self.config: SynthConfig = load_model(SynthConfig, self.path, overrides)
         base = self.path.resolve().parent
         cell, products = self.config.cell, self.config.products
         self.cell_path = base / cell if cell else CONFIG_DIR / "cell.yaml"

@@ -20,7 +20,7 @@ from __future__ import annotations
 import json
 import os
 import time
-from collections.abc import Iterable
+from collections.abc import Iterable, Sequence
 from concurrent.futures import ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
 from multiprocessing import get_context
@@ -145,8 +145,11 @@ def generate(
     workers: int = 1,
     preview: bool = False,
     progress: bool = True,
+    overrides: Sequence[str] = (),
 ) -> dict:
     """Render images 0..n-1 into out_dir (resuming a run there), then write the annotations.
+    overrides: ``section.key=value`` changes to the config (``camera.scale=1.0``: the
+    full sensor), part of the dataset's fingerprint like the file's own keys.
 
     Returns a summary: {"n", "rendered", "seconds", "images_per_s", "empty", "out"}.
     Raises SynthError for an unusable output folder or one that holds a dataset of
@@ -158,7 +161,7 @@ def generate(
         raise SynthError(f"--workers must be at least 1, got {workers}")
     if seed < 0:
         raise SynthError(f"--seed must be a whole number >= 0, got {seed}")
-    setup = SynthSetup(config_path)
+    setup = SynthSetup(config_path, overrides)
     out = Path(out_dir)
     with _Lock(out):
         return _generate(setup, out, n, seed, workers, preview, progress)

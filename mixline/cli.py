@@ -299,6 +299,12 @@ def build_parser() -> argparse.ArgumentParser:
     synth.add_argument(
         "--preview", action="store_true", help="also write DIR/preview.png, labels drawn"
     )
+    synth.add_argument(
+        "overrides",
+        nargs="*",
+        metavar="KEY=VALUE",
+        help="config changes, e.g. camera.scale=1.0 (the full sensor)",
+    )
     ev = sub.add_parser("eval", help="accuracy and speed of a corner network on a dataset")
     ev.add_argument(
         "--model", type=Path, default=REFERENCE_MODEL, help="checkpoint (.pt) or ONNX (.onnx)"
@@ -541,7 +547,13 @@ def cmd_synth(args: argparse.Namespace) -> dict:
     from data_synth.dataset import generate  # rendering needs the [render] extra
 
     summary = generate(
-        args.config, args.out, args.n, args.seed, workers=args.workers, preview=args.preview
+        args.config,
+        args.out,
+        args.n,
+        args.seed,
+        workers=args.workers,
+        preview=args.preview,
+        overrides=args.overrides,
     )
     rate = summary["images_per_s"]
     print(

@@ -13,10 +13,12 @@ Units are in the key names: ``*_mm``, ``*_deg``, ``*_px``. Poses are written eit
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Annotated, Literal
 
 import numpy as np
+import yaml
 from annotated_types import Len
 from pydantic import (
     BaseModel,
@@ -441,9 +443,25 @@ def load_catalogue(path: Path | str = CONFIG_DIR / "products.yaml") -> Catalogue
     return load_model(Catalogue, path)
 
 
-def load_model(model: type[Strict], path: Path | str):
-    """Read ``path`` into ``model``; ConfigError naming file and key on any fault."""
-    return validate_data(model, read_yaml(path), path)
+def load_model(model: type[Strict], path: Path | str, overrides: Sequence[str] = ()):
+    """Read ``path`` into ``model`` with ``section.key=value`` overrides (values read as
+    YAML) applied; ConfigError naming file and key on any fault (an override's key is
+    checked like the file's)."""
+    data = read_yaml(path)
+    for item in overrides:
+        key, sep, text = item.partition("=")
+        if not sep or not key:
+            raise ConfigError(path, item, "an override is section.key=value")
+        if not isinstance(data, dict):
+            break  # validate_data names the fault
+        node = data
+        parts = key.split(".")
+        for part in parts[:-1]:
+            node = node.setdefault(part, {})
+            if not isinstance(node, dict):
+                raise ConfigError(path, key, f"{part} is not a section")
+        node[parts[-1]] = yaml.safe_load(text)
+    return validate_data(model, data, path)
 
 
 def validate_data(model: type[Strict], data: object, path: Path | str):

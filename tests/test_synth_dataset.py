@@ -254,3 +254,17 @@ def test_a_run_that_wrote_no_image_yet_may_be_restarted_with_another_seed(tmp_pa
     (out / ".synth" / "manifest.json").write_text('{"format": 1, "seed": 9, "fingerprint": "x"}')
     assert generate(CONFIG, out, 1, seed=2, progress=False)["rendered"] == 1
     assert json.loads((out / ".synth" / "manifest.json").read_text())["seed"] == 2
+
+
+def test_overrides_change_the_images_and_the_fingerprint(tmp_path):
+    from data_synth.config import SynthSetup
+
+    base, half = SynthSetup(CONFIG), SynthSetup(CONFIG, ["camera.scale=0.5", "unit.tilt_max_deg=0"])
+    assert (half.guidance.width_px, half.guidance.height_px) == (1296, 972)
+    assert half.config.unit.tilt_max_deg == 0 and base.config.unit.tilt_max_deg > 0
+    assert half.fingerprint() != base.fingerprint()
+    with pytest.raises(ConfigError, match=r"camera\.scal: unknown key"):
+        SynthSetup(CONFIG, ["camera.scal=0.5"])
+    with pytest.raises(ConfigError, match="section.key=value"):
+        generate(CONFIG, tmp_path / "ds", 1, seed=1, progress=False, overrides=["camera"])
+    assert not (tmp_path / "ds").exists()

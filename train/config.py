@@ -10,12 +10,10 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Annotated, Literal
 
-import yaml
 from annotated_types import Len
 from pydantic import Field, model_validator
 
-from mixline.config import CONFIG_DIR, Strict, load_model, validate_data
-from mixline.yamlio import ConfigError, read_yaml
+from mixline.config import CONFIG_DIR, Strict, load_model
 
 Positive = Annotated[float, Field(gt=0)]
 
@@ -118,18 +116,4 @@ class TrainConfig(Strict):
 def load_train_config(path: Path | str, overrides: Sequence[str] = ()) -> TrainConfig:
     """The config at ``path`` with ``section.key=value`` overrides applied; ConfigError
     naming the key on any fault (an override's key is checked like the file's)."""
-    if not overrides:
-        return load_model(TrainConfig, path)
-    data = read_yaml(path)
-    for item in overrides:
-        key, sep, text = item.partition("=")
-        if not sep or not key:
-            raise ConfigError(path, item, "an override is section.key=value")
-        node = data
-        parts = key.split(".")
-        for part in parts[:-1]:
-            node = node.setdefault(part, {})
-            if not isinstance(node, dict):
-                raise ConfigError(path, key, f"{part} is not a section")
-        node[parts[-1]] = yaml.safe_load(text)
-    return validate_data(TrainConfig, data, path)
+    return load_model(TrainConfig, path, overrides)
