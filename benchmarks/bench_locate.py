@@ -32,21 +32,9 @@ from models.checkpoint import load_checkpoint
 from models.corner_net import build_model, pad_to
 from models.flops import count_flops
 from train.data import CocoCorners
+from train.evaluate import TorchRunner
 
 STAGES = ("preprocess", "network", "decode", "pose", "targets", "total")
-
-
-class Eager:
-    """A PyTorch CornerNet called like OnnxNetwork."""
-
-    def __init__(self, model: torch.nn.Module, sigma_cells: float | None = None) -> None:
-        self.model = model.eval()
-        self.sigma_cells = sigma_cells
-
-    def __call__(self, images: np.ndarray) -> dict:
-        with torch.no_grad():
-            out = self.model(torch.from_numpy(np.ascontiguousarray(images)))
-        return {k: (v.numpy() if torch.is_tensor(v) else v) for k, v in out.items()}
 
 
 def matmul_gflops(n: int = 2048, repeats: int = 5) -> float:
@@ -105,8 +93,8 @@ def main() -> None:
         paper, paper_sigma, paper_note = build_model("paper", width=16), 4.0, "untrained"
     nets = {
         "onnxruntime": OnnxNetwork(args.model, threads=args.threads),
-        "pytorch": Eager(fast, fast_cfg["target"]["sigma_cells"]),
-        "faithful": Eager(paper, paper_sigma),
+        "pytorch": TorchRunner(fast, fast_cfg["target"]["sigma_cells"]),
+        "faithful": TorchRunner(paper, paper_sigma),
     }
     x = pad_to(torch.zeros(1, 1, 486, 648))
     flops = {"onnxruntime": count_flops(fast, x), "pytorch": count_flops(fast, x)}

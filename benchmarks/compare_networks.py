@@ -171,7 +171,7 @@ def main() -> None:
     report = {"samples": args.samples, "val_images": args.val_images, "networks": {}}
     curves = {}
     for name in ("fast", "paper"):
-        runner = TorchRunner(args.out / name / "last.pt")
+        runner = TorchRunner.load(args.out / name / "last.pt")
         r = evaluate(runner, val, limit=args.val_images)
         cost = train_seconds_per_sample(name)
         with open(args.out / name / "metrics.csv") as f:

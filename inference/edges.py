@@ -193,37 +193,42 @@ def _observe(image, origin, T, edges, r, K, dist, search_px, min_contrast) -> _O
     """Look for the image's edge along the normal of each silhouette point; image is a
     crop of the whole whose top-left pixel is at origin (2,)."""
     h, w = image.shape
-    P, normal, uv_found, normal_found, used = [], [], [], [], {}
-    for edge in edges:
-        xyz, theta = silhouette(T, edge.xyz_mm, edge.normal, r)
-        seen = theta > 0
-        used[edge.name] = 0
-        if seen.sum() < 2:
-            continue
-        uv = project_with_jacobian(T, xyz[seen], K, dist)[0]
-        # The image normal: across the projected edge (not the projected normal, which
-        # perspective slants), pointing outwards.
-        along = project_with_jacobian(T, xyz[seen] + np.cross(Z_UP, edge.normal), K, dist)[0]
-        out = project_with_jacobian(T, xyz[seen] + edge.normal, K, dist)[0]
-        t = (along - uv) / np.linalg.norm(along - uv, axis=1, keepdims=True)
-        n_px = np.stack([-t[:, 1], t[:, 0]], axis=1)
-        n_px *= np.sign(np.sum(n_px * (out - uv), axis=1))[:, None]
-        local = uv - origin
-        margin = search_px + 1
-        inside = np.all((local > margin) & (local < [w - 1 - margin, h - 1 - margin]), axis=1)
-        offset, strength = edge_offsets(image, local, n_px, search_px)
-        good = inside & (strength >= min_contrast)
-        if good.sum() < max(5, seen.sum() // 5):  # the edge hidden or off the image
-            continue
-        used[edge.name] = int(good.sum())
-        P.append(edge.xyz_mm[seen][good])
-        normal.append(np.broadcast_to(edge.normal, (int(good.sum()), 3)))
-        uv_found.append(uv[good] + offset[good, None] * n_px[good])
-        normal_found.append(n_px[good])
-    if sum(used.values()) < 20:
+    P = np.concatenate([e.xyz_mm for e in edges])
+    normal = np.concatenate([np.broadcast_to(e.normal, e.xyz_mm.shape) for e in edges])
+    which = np.concatenate([np.full(len(e.xyz_mm), k) for k, e in enumerate(edges)])
+    xyz, theta = silhouette(T, P, normal, r)
+    seen = theta > 0
+    P, normal, which, xyz = P[seen], normal[seen], which[seen], xyz[seen]
+    used = {e.name: 0 for e in edges}
+    if len(P) < 20:
         raise PoseError("too little of the top plate's outline found to refine the pose")
-    cat = np.concatenate
-    return _Observed(cat(P), cat(normal), cat(uv_found), cat(normal_found), used)
+    # The image normal: across the projected edge (not the projected normal, which
+    # perspective slants), pointing outwards.
+    uv, along, out = (
+        project_with_jacobian(T, pts, K, dist)[0]
+        for pts in (xyz, xyz + np.cross(Z_UP, normal), xyz + normal)
+    )
+    t = (along - uv) / np.linalg.norm(along - uv, axis=1, keepdims=True)
+    n_px = np.stack([-t[:, 1], t[:, 0]], axis=1)
+    n_px *= np.sign(np.sum(n_px * (out - uv), axis=1))[:, None]
+    local = uv - origin
+    margin = search_px + 1
+    inside = np.all((local > margin) & (local < [w - 1 - margin, h - 1 - margin]), axis=1)
+    keep = np.zeros(len(P), bool)
+    offset = np.zeros(len(P))
+    for k, edge in enumerate(edges):  # each edge its own polarity
+        on = which == k
+        if on.sum() < 2:
+            continue
+        offset[on], strength = edge_offsets(image, local[on], n_px[on], search_px)
+        good = inside[on] & (strength >= min_contrast)
+        if good.sum() >= max(5, on.sum() // 5):  # else the edge is hidden or off the image
+            keep[np.flatnonzero(on)[good]] = True
+            used[edge.name] = int(good.sum())
+    if keep.sum() < 20:
+        raise PoseError("too little of the top plate's outline found to refine the pose")
+    found = uv[keep] + offset[keep, None] * n_px[keep]
+    return _Observed(P[keep], normal[keep], found, n_px[keep], used)
 
 
 def _normal_equations(T, obs: _Observed, prior, r, K, dist, corner_sigma_px):
@@ -255,8 +260,8 @@ def refine_pose(
     corners_uv_px: np.ndarray | None = None,
     corner_sigma_px: float = 2.0,
     search_px: float = 8.0,
-    rounds: int = 4,
-    steps: int = 3,
+    rounds: int = 3,
+    steps: int = 2,
     smooth_px: float = 1.0,
     min_contrast: float = 0.02,
 ) -> EdgeFit:

@@ -422,14 +422,18 @@ class Locator:
             product_targets(cell, product, loc.T_eth_object), product.targets, strict=True
         ):
 
-            def chain(T, target=target):
-                return gripper_pose(
-                    cell.T_base_eth,
-                    T,
-                    target.T_object_target.T,
-                    target.T_eih_target.T,
-                    cell.T_robot_eih,
-                )
+            # The chain is T_base_eth @ T_eth_object @ T_object_robot: the last factor
+            # (the flange in the object's frame) does not depend on the pose.
+            T_object_robot = gripper_pose(
+                np.eye(4),
+                np.eye(4),
+                target.T_object_target.T,
+                target.T_eih_target.T,
+                cell.T_robot_eih,
+            )
+
+            def chain(T, T_object_robot=T_object_robot):
+                return cell.T_base_eth @ T @ T_object_robot
 
             s_xyz, s_rpy = propagate(chain, loc.T_eth_object, cov)
             loc.targets.append(

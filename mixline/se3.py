@@ -28,6 +28,10 @@ class NotARotationError(ValueError):
 
 def as_array(name: str, value: object, shape: tuple[int, ...]) -> np.ndarray:
     """``value`` as a float64 array of exactly ``shape``; a readable error otherwise."""
+    if isinstance(value, np.ndarray) and value.dtype == np.float64 and value.shape == shape:
+        if np.isfinite(value).all():  # the common case, in inner loops: no conversion
+            return value
+        raise ValueError(f"{name} must be finite, got {value.tolist()}")
     if _has_non_number(value):
         raise ValueError(f"{name} must be numbers of shape {shape}, got {value!r}")
     try:

@@ -116,11 +116,21 @@ def _latency_ms(model, dataset: CocoCorners, n: int) -> float:
 
 
 class TorchRunner:
-    """A checkpoint (train/train.py's) as a network: images (B, 1, H, W) -> outputs."""
+    """A PyTorch CornerNet as a network like OnnxNetwork: images (B, 1, H, W) ->
+    outputs. sigma_cells: its training targets' width (the paper's network decodes
+    with it)."""
 
-    def __init__(self, path: Path | str) -> None:
-        self.model, self.config = load_checkpoint(path)
-        self.sigma_cells = self.config["target"]["sigma_cells"]
+    def __init__(self, model: torch.nn.Module, sigma_cells: float | None = None) -> None:
+        self.model = model.eval()
+        self.sigma_cells = sigma_cells
+
+    @classmethod
+    def load(cls, path: Path | str) -> TorchRunner:
+        """A checkpoint (train/train.py's); its resolved config as .config."""
+        model, config = load_checkpoint(path)
+        runner = cls(model, config["target"]["sigma_cells"])
+        runner.config = config
+        return runner
 
     def __call__(self, images) -> dict:
         """images: (B, 1, H, W) float32, a tensor or a numpy array."""
@@ -136,7 +146,7 @@ def load_runner(path: Path | str, threads: int = 0) -> TorchRunner | OnnxNetwork
     ValueError (CheckpointError, ExportError) naming the file if it is neither."""
     if Path(path).suffix.lower() == ".onnx":
         return OnnxNetwork(path, threads=threads)
-    return TorchRunner(path)
+    return TorchRunner.load(path)
 
 
 def draw_gallery(
