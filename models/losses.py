@@ -5,6 +5,8 @@ Coordinates: image pixels and output cells as in models.grid.
 
 from __future__ import annotations
 
+from typing import Literal, get_args
+
 import torch
 from torch import nn
 
@@ -31,7 +33,8 @@ def positive_mask(
 #: positive, a corner near a cell's border leaves the network unsure which cell is
 #: meant, and it splits its score between them; of the four cells around it, at least
 #: one is certain wherever the corner lies.
-POSITIVES = ("nearest", "around")
+Positives = Literal["nearest", "around"]
+POSITIVES = get_args(Positives)
 
 
 def positive_cells(

@@ -14,6 +14,7 @@ from annotated_types import Len
 from pydantic import Field, model_validator
 
 from mixline.config import CONFIG_DIR, Strict, load_model
+from models.losses import Positives
 
 Positive = Annotated[float, Field(gt=0)]
 
@@ -61,7 +62,7 @@ class TargetConfig(Strict):
     offset_weight: Annotated[float, Field(ge=0)] = 1.0
     #: The positives (target 1) of a corner: "nearest", the cell it lies in (CornerNet's,
     #: the paper's), or "around", the 2 x 2 cells around it (models.losses.POSITIVES).
-    positives: Literal["nearest", "around"] = "nearest"
+    positives: Positives = "nearest"
 
 
 class OptimConfig(Strict):
