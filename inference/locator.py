@@ -9,7 +9,9 @@ Steps: grey -> resize to the network's working width -> zero pad to a multiple o
 network (onnxruntime or PyTorch) -> decode (inference.decode: 3x3 NMS, the 0.8
 threshold, sub-pixel peak) -> corners mapped back to the image's pixels exactly
 (u = (u_work + 0.5) / r - 0.5 for a resize by r) -> undistorted with the camera model
--> checks -> pose (inference.pose) -> targets (cell.md's chain) with their 1-sigma.
+-> checks -> pose (inference.pose: PnP, the plane's) -> refined on the top plate's
+outline in the image itself, at its own resolution (inference.edges) -> targets
+(cell.md's chain) with their 1-sigma.
 
 Nothing is sent when the unit is not certain: too few corners, a quadrilateral that is
 not convex or not in TL, TR, BR, BL order, a unit that is not seated flat, or a top
