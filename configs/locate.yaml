@@ -14,4 +14,5 @@ pose: auto
 outline_search_px: 2.0    # how far (working pixels) from the first pose the outline is sought
 max_tilt_deg: 2.0         # a unit tilted more is not seated flat: no targets
 size_tolerance_mm: 15.0   # the top plate as measured vs the product type's width and depth
+height_tolerance_mm: 10.0 # the outline's pose: the plate's height above the belt vs the type's
 min_corners: 2            # fewer found: no targets (the plane pose needs 2)

@@ -77,14 +77,20 @@ def locate_accuracy(
     one or more hidden), "no_unit" ({"n", "located"}: images without a unit where a unit
     was located anyway), "ms_per_image" (median)}; each of the first two
     {"n", "located" (share), "position_mm" and "angle_deg" ({median, p99, max} of the
-    chosen pose), "methods_used", "by_method", "reasons" (why not located)}."""
+    chosen pose), "methods_used", "by_method", "reasons" (why not located)}.
+    limit: the first ``limit`` images only (None: all). One unit per image.
+    AccuracyError for a folder that is not such a set."""
     root = Path(root)
     try:
         coco = json.loads((root / "annotations.json").read_text())
-        images = coco["images"][:limit] if limit else coco["images"]
-        units = {a["image_id"]: a for a in coco["annotations"]}
+        images = coco["images"][:limit] if limit is not None else coco["images"]
+        units: dict[int, dict] = {}
+        for a in coco["annotations"]:
+            if a["image_id"] in units:
+                raise AccuracyError(f"{root}: image {a['image_id']} has two units (one expected)")
+            units[a["image_id"]] = a
     except (OSError, json.JSONDecodeError, KeyError, TypeError) as exc:
-        raise AccuracyError(f"{root}: not a labelled set ({exc})") from None
+        raise AccuracyError(f"{root}: not a labelled set ({type(exc).__name__}: {exc})") from None
     products = list(catalogue.products)
     groups: dict[str, list] = {"all_corners": [], "hidden_corner": []}
     no_unit, ms = [], []
@@ -99,9 +105,15 @@ def locate_accuracy(
             loc = locator.locate_any(image, products)
             no_unit.append(loc.located)
         else:
-            if "T_eth_object" not in unit:
+            missing = {"T_eth_object", "keypoints", "product"} - set(unit)
+            if missing:
                 raise AccuracyError(
-                    f"{root}: image {im['id']} has no T_eth_object (not synthetic?)"
+                    f"{root}: image {im['id']}'s unit has no {', '.join(sorted(missing))} "
+                    "(not mixline synth's?)"
+                )
+            if unit["product"] not in catalogue.names:
+                raise AccuracyError(
+                    f"{root}: image {im['id']} shows {unit['product']!r}, not in the catalogue"
                 )
             loc = locator.locate(image, catalogue.get(unit["product"]))
             truth = np.asarray(unit["T_eth_object"], float)

@@ -49,6 +49,9 @@ Z_UP = np.array([0.0, 0.0, 1.0])
 HUBER_K = 1.5
 #: The residual scale is never taken below this (px): exact edges would weigh too much.
 MIN_SCALE_PX = 0.05
+#: The error one whole edge shares (1 sigma, mm on the plate): where the bend's shading
+#: puts the edge (measured on rendered units: tenths of a mm, edge to edge).
+EDGE_BIAS_MM = 0.3
 
 
 @dataclass(frozen=True)
@@ -68,8 +71,8 @@ class EdgeFit:
     T_eth_object (4, 4) mm. points: sample points used per edge (by name). rms_px: RMS
     of the normal distances of the used points after the fit; scale_px, their robust
     standard deviation. cov_delta (6, 6): covariance of the local perturbation
-    (inference.pose) from that scale (rad^2, mm^2), a lower bound: edge errors along one
-    edge are not independent.
+    (inference.pose), rad^2 and mm^2: each point's noise at that scale, an error shared
+    by each edge's points (EDGE_BIAS_MM) and the corners' prior (_covariance).
     """
 
     T_eth_object: np.ndarray
@@ -120,32 +123,36 @@ def edge_offsets(
 ) -> tuple[np.ndarray, np.ndarray]:
     """Where the image's edge lies along each normal: (offset_px (N,), from uv_px along
     normal_px (N, 2), unit vectors; strength (N,), the gradient there, per pixel, in the
-    image's units; 0 where no edge of the edge's polarity lies within +/- search_px).
+    image's units; 0 where no edge of the edge's polarity peaks within +/- search_px,
+    give or take half a pixel).
 
     image: (H, W) float32, smoothed. The profile is sampled a whole pixel apart (finer
     steps only sample the bilinear interpolation, whose gradient is flat between pixel
-    centres) and the gradient's peak placed by a parabola through its three samples: a
-    up to 0.07 px off at worst, on an edge along the pixel grid. The
-    polarity (brighter inside or outside) is the majority's over the N points, so a
-    point where the plate meets a brighter neighbour finds no edge rather than a
-    wrong one."""
-    offsets = np.arange(-np.ceil(search_px), np.ceil(search_px) + 0.5)
+    centres), past each end so that a peak at +/- search_px has neighbours, and the
+    gradient's peak placed by a parabola through its three samples: up to 0.07 px
+    off, on an edge along the pixel grid. The polarity (brighter inside or outside) is
+    the one most of the N points vote for, so a point where the plate meets a brighter
+    neighbour finds no edge rather than a wrong one."""
+    reach = int(np.ceil(search_px))
+    offsets = np.arange(-reach - 2, reach + 2.5)  # the gradient's, and one more each end
     xy = uv_px[:, None, :] + offsets[None, :, None] * normal_px[:, None, :]
     xy = xy.astype(np.float32)
     profile = cv2.remap(
         image, xy[..., 0], xy[..., 1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE
     )
-    grad = -np.gradient(profile, axis=1)  # falling outwards: positive
-    if np.sum(grad) < 0:
+    # Central differences at offsets -reach - 1 .. reach + 1, falling outwards: positive.
+    grad = (profile[:, :-2] - profile[:, 2:]) / 2
+    if np.sum(np.sign(profile[:, 0] - profile[:, -1])) < 0:  # most are darker inside
         grad = -grad
-    k = np.argmax(grad[:, 1:-1], axis=1) + 1
+    k = np.argmax(grad[:, 1:-1], axis=1) + 1  # a peak at -reach .. reach, neighbours both sides
     i = np.arange(len(k))
     g0, g1, g2 = grad[i, k - 1], grad[i, k], grad[i, k + 1]
     curvature = g0 - 2 * g1 + g2
-    peak = (curvature < 0) & (g1 > 0)
+    peak = (g1 >= g0) & (g1 >= g2) & (curvature < 0) & (g1 > 0)
     sub = np.zeros(len(k))
     sub[peak] = 0.5 * (g0 - g2)[peak] / curvature[peak]
-    offset = offsets[k] + np.clip(sub, -0.5, 0.5)
+    offset = offsets[1:-1][k] + sub
+    peak &= np.abs(offset) <= search_px + 0.5
     return offset, np.where(peak, g1, 0.0)
 
 
@@ -180,12 +187,13 @@ def project_with_jacobian(
 class _Observed:
     """One round's edge points: on the top face P (N, 3) with outward normals (N, 3),
     object frame; where the image's edge was found, uv (N, 2), and the image normal
-    there (N, 2); points used per edge."""
+    there (N, 2); which (N,), the index of each point's edge; points used per edge."""
 
     P: np.ndarray
     normal: np.ndarray
     uv: np.ndarray
     normal_px: np.ndarray
+    which: np.ndarray
     used: dict[str, int]
 
 
@@ -228,27 +236,59 @@ def _observe(image, origin, T, edges, r, K, dist, search_px, min_contrast) -> _O
     if keep.sum() < 20:
         raise PoseError("too little of the top plate's outline found to refine the pose")
     found = uv[keep] + offset[keep, None] * n_px[keep]
-    return _Observed(P[keep], normal[keep], found, n_px[keep], used)
+    return _Observed(P[keep], normal[keep], found, n_px[keep], which[keep], used)
 
 
-def _normal_equations(T, obs: _Observed, prior, r, K, dist, corner_sigma_px):
-    """Gauss-Newton's A, b, the edge residuals (px) and their robust scale at T."""
+@dataclass
+class _Linear:
+    """The fit linearised at a pose: edge residuals e (N,) px with their Jacobian
+    Je (N, 6), Huber weights w (N,) and robust scale (px); the corners' whitened
+    residuals rp (2M,) and Jacobian Jp (2M, 6) (empty without a prior)."""
+
+    e: np.ndarray
+    Je: np.ndarray
+    w: np.ndarray
+    scale: float
+    rp: np.ndarray
+    Jp: np.ndarray
+
+    def normal_equations(self) -> tuple[np.ndarray, np.ndarray]:
+        """Gauss-Newton's H, g: the step solves H delta = -g."""
+        W = self.w / self.scale**2
+        H = self.Je.T @ (W[:, None] * self.Je) + self.Jp.T @ self.Jp
+        return H, self.Je.T @ (W * self.e) + self.Jp.T @ self.rp
+
+
+def _linearise(T, obs: _Observed, prior, r, K, dist, corner_sigma_px) -> _Linear:
     outline, _ = silhouette(T, obs.P, obs.normal, r)
     uv, J = project_with_jacobian(T, outline, K, dist)
     e = np.sum((uv - obs.uv) * obs.normal_px, axis=1)
     Je = np.einsum("nk,nkj->nj", obs.normal_px, J)
     scale = max(MIN_SCALE_PX, 1.4826 * float(np.median(np.abs(e))))
-    z = e / scale
-    weight = np.minimum(1.0, HUBER_K / np.maximum(np.abs(z), 1e-12))
-    A = Je.T @ (weight[:, None] * Je) / scale**2
-    b = Je.T @ (weight * e) / scale**2
+    w = np.minimum(1.0, HUBER_K / np.maximum(np.abs(e / scale), 1e-12))
+    rp, Jp = np.zeros(0), np.zeros((0, 6))
     if prior is not None:
         xyz, uv_prior = prior
         uv, J = project_with_jacobian(T, xyz, K, dist)
+        rp = (uv - uv_prior).ravel() / corner_sigma_px
         Jp = J.reshape(-1, 6) / corner_sigma_px
-        A = A + Jp.T @ Jp
-        b = b + Jp.T @ ((uv - uv_prior).ravel() / corner_sigma_px)
-    return A, b, e, scale
+    return _Linear(e, Je, w, scale, rp, Jp)
+
+
+def _covariance(lin: _Linear, which: np.ndarray, bias_px: float) -> np.ndarray:
+    """(6, 6) covariance of the fitted pose's local perturbation (rad^2, mm^2). The
+    points of one edge share an error (the bend's shading moves where its edge is
+    seen, by tenths of a mm; a fact of the edge, not of each point), so the sandwich
+    H^-1 M H^-1 counts, beside each point's own noise (the robust scale), a common
+    offset of bias_px per edge; the corners' prior enters as itself."""
+    H, _ = lin.normal_equations()
+    W = lin.w / lin.scale**2
+    M = lin.Je.T @ ((W**2 * lin.scale**2)[:, None] * lin.Je) + lin.Jp.T @ lin.Jp
+    for k in np.unique(which):
+        s = (W[which == k, None] * lin.Je[which == k]).sum(axis=0)
+        M += bias_px**2 * np.outer(s, s)
+    H_inv = np.linalg.inv(H)
+    return H_inv @ M @ H_inv
 
 
 def refine_pose(
@@ -279,12 +319,16 @@ def refine_pose(
     image = np.asarray(image, np.float32)
     if image.ndim != 2:
         raise ValueError(f"the image must be grey (H, W), got shape {image.shape}")
+    K = se3.as_array("K", K, (3, 3))
+    dist = np.asarray(dist, float).ravel()
+    if corners_uv_px is not None and np.shape(corners_uv_px) != (4, 2):
+        raise ValueError(f"corners_uv_px must have shape (4, 2), got {np.shape(corners_uv_px)}")
     r = product.top_plate.edge_radius_mm
     edges = plate_edges(product)
     T = np.array(T_eth_object, float)
     prior = None
     if corners_uv_px is not None:
-        c = np.asarray(corners_uv_px, float).reshape(4, 2)
+        c = np.asarray(corners_uv_px, float)
         seen = np.all(np.isfinite(c), axis=1)
         if seen.any():
             prior = (product.top_plate_corners_mm[seen], c[seen])
@@ -307,11 +351,18 @@ def refine_pose(
     for _ in range(rounds):
         obs = _observe(crop, origin, T, edges, r, K, dist, search, min_contrast)
         for _ in range(steps):
-            A, b, _, _ = _normal_equations(T, obs, prior, r, K, dist, corner_sigma_px)
-            delta = -np.linalg.solve(A, b)
+            H, g = _linearise(T, obs, prior, r, K, dist, corner_sigma_px).normal_equations()
+            try:
+                delta = -np.linalg.solve(H, g)
+            except np.linalg.LinAlgError:
+                delta = np.full(6, np.nan)
+            if not np.all(np.isfinite(delta)):
+                raise PoseError("the outline found does not fix the pose (too few edges)")
             T = perturb(T, delta)
             if np.all(np.abs(delta[:3]) < 1e-7) and np.all(np.abs(delta[3:]) < 1e-4):
                 break
         search = max(2.0, search / 2)
-    A, _, e, scale = _normal_equations(T, obs, prior, r, K, dist, corner_sigma_px)
-    return EdgeFit(T, obs.used, float(np.sqrt(np.mean(e**2))), scale, np.linalg.pinv(A))
+    lin = _linearise(T, obs, prior, r, K, dist, corner_sigma_px)
+    bias_px = EDGE_BIAS_MM * float(K[0, 0]) / float(T[2, 3])
+    cov = _covariance(lin, obs.which, bias_px)
+    return EdgeFit(T, obs.used, float(np.sqrt(np.mean(lin.e**2))), lin.scale, cov)

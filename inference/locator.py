@@ -31,7 +31,7 @@ import numpy as np
 from pydantic import Field
 
 from inference.decode import THRESHOLD, decode
-from inference.edges import refine_pose
+from inference.edges import EdgeFit, refine_pose
 from inference.pose import (
     PoseError,
     PoseEstimate,
@@ -50,6 +50,9 @@ from mixline.config import CONFIG_DIR, Product, Strict, load_model
 from models.corner_net import MULTIPLE
 
 CORNER_NAMES = ("TL", "TR", "BR", "BL")
+#: An outline fit whose edges scatter more about it (robust 1 sigma, working pixels)
+#: fits something else than the plate's edges.
+MAX_OUTLINE_SCALE_PX = 0.5
 #: Narrower images hold too few pixels per unit to find corners in.
 MIN_WIDTH_PX = 64
 REPO = Path(__file__).resolve().parent.parent
@@ -70,6 +73,7 @@ class LocateConfig(Strict):
     outline_search_px: Annotated[float, Field(gt=0)] = 2.0
     max_tilt_deg: Annotated[float, Field(gt=0)] = 2.0
     size_tolerance_mm: Annotated[float, Field(gt=0)] = 15.0
+    height_tolerance_mm: Annotated[float, Field(gt=0)] = 10.0
     min_corners: Annotated[int, Field(ge=2, le=4)] = 2
 
 
@@ -331,6 +335,7 @@ class Locator:
                 loc.poses["plane"] = plane_pose(
                     obj[seen], ideal[seen], camera.K, self.T_eth_belt, height, sigma, tuple(seen)
                 )
+            outline_problem = ""
             if cfg.pose in ("auto", "edges"):
                 outline_problem = self._fit_outline(loc, found, product, seen, ideal, sigma)
                 if outline_problem and cfg.pose == "edges":
@@ -375,8 +380,12 @@ class Locator:
         loc.pose_method = method
         loc.T_eth_object = chosen.T_eth_object
         loc.reprojection_error_px = chosen.reprojection_error_px
+        notes = []
         if missing:
-            loc.reason = f"from {len(seen)} corners ({', '.join(missing)} not found)"
+            notes.append(f"from {len(seen)} corners ({', '.join(missing)} not found)")
+        if outline_problem:
+            notes.append(f"outline not used: {outline_problem}")
+        loc.reason = "; ".join(notes)
 
     def _fit_outline(
         self,
@@ -406,6 +415,8 @@ class Locator:
             )
         except PoseError as exc:
             return str(exc)
+        if problem := self._outline_problem(fit, loc, found, product, seen, sigma_px):
+            return problem
         obj = product.top_plate_corners_mm
         loc.poses["edges"] = PoseEstimate(
             "edges",
@@ -417,13 +428,41 @@ class Locator:
         )
         return ""
 
+    def _outline_problem(
+        self, fit: EdgeFit, loc: Location, found: Found, product: Product, seen, sigma_px
+    ) -> str:
+        """Why an outline fit is not to be trusted, or "": it must hold edges both ways
+        round (parallel edges alone leave it sliding), fit them closely, agree with the
+        corners found (median distance within 3 sigma), and put the plate at the type's
+        height above the belt (a fit on the lip or a neighbour's edge does not)."""
+        used = {name for name, n in fit.points.items() if n > 0}
+        if not (used & {"back", "front"} and used & {"left", "right"}):
+            return f"only the {' and '.join(sorted(used))} edge(s) found"
+        limit_px = MAX_OUTLINE_SCALE_PX / found.r
+        if fit.scale_px > limit_px:
+            return f"the edges scatter {fit.scale_px:.2f} px about it (limit {limit_px:.2f})"
+        corners = found.camera.project(
+            se3.transform_points(fit.T_eth_object, product.top_plate_corners_mm)
+        )
+        off = float(np.median(np.linalg.norm(corners[seen] - loc.uv_px[seen], axis=1)))
+        if off > 3 * sigma_px:
+            return f"it puts the corners {off:.1f} px from those found (limit {3 * sigma_px:.1f})"
+        centre = [[product.width_mm / 2, product.depth_mm / 2, 0.0]]
+        T_belt_object = se3.compose(se3.invert(self.T_eth_belt), fit.T_eth_object)
+        height = float(se3.transform_points(T_belt_object, centre)[0, 2])
+        if abs(height - product.height_mm) > self.config.height_tolerance_mm:
+            return (
+                f"it puts the plate {height:.0f} mm above the belt, "
+                f"{product.name} is {product.height_mm:g} mm high"
+            )
+        return ""
+
     def _targets(self, loc: Location, product: Product) -> None:
         cell = self.cell
         cov = loc.poses[loc.pose_method].cov_delta
         for sol, target in zip(
             product_targets(cell, product, loc.T_eth_object), product.targets, strict=True
         ):
-
             # The chain is T_base_eth @ T_eth_object @ T_object_robot: the last factor
             # (the flange in the object's frame) does not depend on the pose.
             T_object_robot = gripper_pose(

@@ -28,8 +28,6 @@ import numpy as np
 
 from mixline import se3
 
-#: Step of the numerical Jacobians: rad for rotations, mm for translations.
-_STEP = 1e-6
 #: Central-difference steps of a 6-DoF local perturbation (perturb): rad, then mm.
 DELTA_STEPS = np.array([1e-6] * 3 + [1e-3] * 3)
 
@@ -103,7 +101,7 @@ def delta_covariance(
     def f(d):
         return project(perturb(T, d), xyz_object_mm, K).ravel()
 
-    J = jacobian(f, np.zeros(6), np.full(6, _STEP * 1e3))
+    J = jacobian(f, np.zeros(6), DELTA_STEPS)
     return sigma_px**2 * np.linalg.pinv(J.T @ J)
 
 

@@ -36,7 +36,7 @@ class Scripted(PeaksAt):
 
 def _folder(tmp_path, units):
     """A COCO folder: one image per entry of units, (T_eth_object, hidden corner) or None."""
-    (tmp_path / "images").mkdir()
+    (tmp_path / "images").mkdir(parents=True)
     images, annotations = [], []
     size = (WORK.width_px, WORK.height_px)
     for i, unit in enumerate(units):
@@ -83,6 +83,18 @@ def test_poses_are_scored_against_the_truth_by_group(tmp_path):
     assert out["no_unit"] == {"n": 1, "located": 0}
 
 
-def test_a_folder_without_poses_is_refused(tmp_path):
+def test_a_folder_without_poses_or_with_unknown_types_is_refused(tmp_path):
+    locator = Locator(CELL, PeaksAt([None] * 4))
     with pytest.raises(AccuracyError, match="not a labelled set"):
-        locate_accuracy(Locator(CELL, PeaksAt([None] * 4)), tmp_path, CATALOGUE, progress=False)
+        locate_accuracy(locator, tmp_path, CATALOGUE, progress=False)
+    T = se3.compose(T_ETH_BELT, T_belt_object_on_belt(LARGE, np.array([20.0, -20.0]), 0.5))
+    root = _folder(tmp_path / "set", [(T, None)])
+    coco = json.loads((root / "annotations.json").read_text())
+    coco["annotations"][0]["product"] = "huge-2000"
+    (root / "annotations.json").write_text(json.dumps(coco))
+    with pytest.raises(AccuracyError, match="'huge-2000', not in the catalogue"):
+        locate_accuracy(locator, root, CATALOGUE, progress=False)
+    del coco["annotations"][0]["T_eth_object"]
+    (root / "annotations.json").write_text(json.dumps(coco))
+    with pytest.raises(AccuracyError, match="has no T_eth_object"):
+        locate_accuracy(locator, root, CATALOGUE, progress=False)

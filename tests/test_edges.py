@@ -130,3 +130,45 @@ def test_no_outline_no_pose():
     blank = np.full((camera.height_px, camera.width_px), 0.4, np.float32)
     with pytest.raises(PoseError, match="outline"):
         refine_pose(blank, camera.K, camera.dist, PRODUCT, _centred_unit())
+
+
+def test_an_edge_beyond_the_search_or_against_the_vote_is_not_found():
+    image = cv2.GaussianBlur(_step_image(20.0, 0.8, 0.2), (0, 0), 1.0)
+    normal = np.tile([1.0, 0.0], (11, 1))
+    rows = np.arange(15.0, 26.0)
+    # 3 px out, the search 2 px: no edge (not the window's end taken for one).
+    _, strength = edge_offsets(image, np.stack([np.full(11, 17.0), rows], 1), normal, 2.0)
+    assert np.all(strength == 0)
+    offset, strength = edge_offsets(image, np.stack([np.full(11, 18.2), rows], 1), normal, 2.0)
+    assert np.all(strength > 0.1)
+    np.testing.assert_allclose(offset, 1.8, atol=0.07)
+    # A few points where the plate meets something brighter lose the vote, however
+    # strong their edge: the others find theirs.
+    mixed = image.copy()
+    mixed[15:18] = cv2.GaussianBlur(_step_image(20.0, 0.3, 1.0), (0, 0), 1.0)[15:18]
+    offset, strength = edge_offsets(mixed, np.stack([np.full(11, 19.0), rows], 1), normal, 3.0)
+    assert np.all(strength[:3] == 0) and np.all(strength[3:] > 0.1)
+    np.testing.assert_allclose(offset[3:], 1.0, atol=0.07)
+
+
+def test_the_corners_hold_what_the_edges_found_leave_free():
+    """With the left and right edges hidden (the plate runs into something as bright),
+    the fit may slide along the plate's width: there, the corners decide."""
+    camera = scaled_camera(CELL.guidance, 0.25)
+    K, size = camera.K, (camera.width_px, camera.height_px)
+    T = _centred_unit()
+    image = render_plate(PRODUCT, T, K, np.zeros(5), size)
+    uv = project_points(se3.transform_points(T, PRODUCT.top_plate_corners_mm), K, np.zeros(5))
+    for a, b in ((0, 3), (1, 2)):  # TL-BL (left), TR-BR (right)
+        p, q = np.round(uv[a]).astype(int), np.round(uv[b]).astype(int)
+        cv2.line(image, tuple(p), tuple(q), 0.8, thickness=17)
+    shifted = T @ se3.translation([3.0, 0.0, 0.0])  # 3 mm along the width
+    corners = project_points(
+        se3.transform_points(shifted, PRODUCT.top_plate_corners_mm), K, np.zeros(5)
+    )
+    fit = refine_pose(image, K, np.zeros(5), PRODUCT, T, corners, 1.0, 3.0)
+    assert fit.points["left"] == 0 and fit.points["right"] == 0
+    assert fit.points["back"] > 50 and fit.points["front"] > 50
+    moved = (se3.invert(T) @ fit.T_eth_object)[:3, 3]
+    assert moved[0] == pytest.approx(3.0, abs=0.5)  # the corners' way
+    assert abs(moved[1]) < 0.2  # the edges' way: across the back and front edges

@@ -191,3 +191,20 @@ def test_the_outline_refines_the_pose_far_past_the_corners():
     assert auto.located and auto.pose_method == "plane" and "edges" not in auto.poses
     strict = Locator(CELL, PeaksAt(uv), LocateConfig(pose="edges")).locate(_blank(), LARGE)
     assert not strict.located and strict.reason.startswith("the top plate's outline: too little")
+
+
+def test_an_outline_at_the_wrong_height_is_not_trusted():
+    """A unit 12 mm taller than its type: the outline fits, with the corners, a plate
+    12 mm too high, which the pose on the belt cannot see. Not used, and the reason
+    says why."""
+    T_belt = T_belt_object_on_belt(LARGE, np.array([20.0, -20.0]), np.radians(28.0))
+    T = se3.compose(T_ETH_BELT, se3.translation([0.0, 0.0, 12.0]), T_belt)
+    image = render_plate(LARGE, T, WORK.K, WORK.dist, (WORK.width_px, WORK.height_px))
+    image = (image * 255).round().astype(np.uint8)
+    loose = LocateConfig(size_tolerance_mm=40.0)  # the corners' spacing lets it pass
+    loc = Locator(CELL, PeaksAt(_seen(T)), loose).locate(image, LARGE)
+    assert loc.located and "edges" not in loc.poses and loc.pose_method == "plane"
+    assert "outline not used: it puts the plate 712 mm above the belt" in loc.reason
+    strict = LocateConfig(size_tolerance_mm=40.0, pose="edges")
+    out = Locator(CELL, PeaksAt(_seen(T)), strict).locate(image, LARGE)
+    assert not out.located and out.reason.startswith("the top plate's outline: it puts")
