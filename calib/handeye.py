@@ -1,0 +1,131 @@
+"""Hand-eye calibration: the inspection camera on the flange (eye-in-hand).
+
+Each station i gives the flange pose T_base_robot_i (the robot's) and the board's pose
+in the camera T_eih_board_i (PnP on the board's corners). The board does not move, so
+T_base_board = T_base_robot_i @ T_robot_eih @ T_eih_board_i is the same for every i:
+OpenCV's calibrateHandEye solves AX = XB for X = T_robot_eih. The residual is how far
+the board's pose in the base, computed from each station, spreads about its mean: the
+mean and the worst angle (deg) and distance (mm) from it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from calib.boards import Detection
+from mixline import se3
+
+#: calibrateHandEye's methods by name (passed by keyword: OpenCV ignores a positional one).
+METHODS = {
+    "tsai": cv2.CALIB_HAND_EYE_TSAI,
+    "park": cv2.CALIB_HAND_EYE_PARK,
+    "horaud": cv2.CALIB_HAND_EYE_HORAUD,
+    "andreff": cv2.CALIB_HAND_EYE_ANDREFF,
+    "daniilidis": cv2.CALIB_HAND_EYE_DANIILIDIS,
+}
+#: Fewer stations, or less rotation between them, leave X undetermined.
+MIN_STATIONS = 3
+MIN_ROTATION_DEG = 5.0
+#: Relative rotation axes closer to one line than this leave X's translation free.
+MIN_AXIS_SPREAD_DEG = 5.0
+
+
+class HandEyeError(ValueError):
+    """Stations that cannot determine the calibration; the message says why."""
+
+
+def board_pose(detection: Detection, K: np.ndarray, dist: np.ndarray) -> np.ndarray:
+    """T_cam_board (4, 4), mm: the board's pose in the camera (iterative PnP)."""
+    ok, rvec, tvec = cv2.solvePnP(
+        detection.xyz_mm,
+        detection.uv_px,
+        np.asarray(K, float),
+        np.asarray(dist, float),
+        flags=cv2.SOLVEPNP_ITERATIVE,
+    )
+    if not ok:
+        raise HandEyeError("PnP found no board pose")
+    return se3.make_T(cv2.Rodrigues(rvec)[0], tvec.ravel())
+
+
+def check_stations(T_base_robot: list[np.ndarray]) -> None:
+    """HandEyeError unless the stations can determine T_robot_eih: at least
+    MIN_STATIONS, the flange turned by MIN_ROTATION_DEG or more between some two, and
+    about axes that are not all parallel (all rotations about one axis leave the
+    camera's offset along it undetermined)."""
+    n = len(T_base_robot)
+    if n < MIN_STATIONS:
+        raise HandEyeError(f"{n} station(s): at least {MIN_STATIONS} needed")
+    axes, largest = [], 0.0
+    for i in range(n):
+        for j in range(i + 1, n):
+            R = T_base_robot[i][:3, :3].T @ T_base_robot[j][:3, :3]
+            rv = se3.axis_angle_from_R(R)
+            angle = float(np.linalg.norm(rv))
+            largest = max(largest, angle)
+            if angle > np.radians(MIN_ROTATION_DEG):
+                axes.append(rv / angle)
+    if largest < np.radians(MIN_ROTATION_DEG):
+        raise HandEyeError(
+            f"the flange turns at most {np.degrees(largest):.1f} deg between stations "
+            f"(at least {MIN_ROTATION_DEG:g} needed)"
+        )
+    a = np.array(axes)
+    spread = max(float(np.arccos(np.clip(abs(x @ y), 0, 1))) for x in a for y in a)
+    if spread < np.radians(MIN_AXIS_SPREAD_DEG):
+        raise HandEyeError(
+            "the flange turns about parallel axes only (within "
+            f"{np.degrees(spread):.1f} deg): turn it about two different axes"
+        )
+
+
+@dataclass
+class HandEyeResult:
+    """T_robot_eih (4, 4) mm by one method, and the board's spread in the base."""
+
+    method: str
+    T_robot_eih: np.ndarray
+    residual_deg: dict[str, float]
+    residual_mm: dict[str, float]
+
+
+def board_spread(
+    T_base_robot: list[np.ndarray], T_eih_board: list[np.ndarray], T_robot_eih: np.ndarray
+) -> tuple[dict[str, float], dict[str, float]]:
+    """How T_base_board, computed from each station, spreads about its mean: ({"mean",
+    "max"} angle deg, {"mean", "max"} distance mm)."""
+    boards = [
+        se3.compose(A, T_robot_eih, B) for A, B in zip(T_base_robot, T_eih_board, strict=True)
+    ]
+    t = np.array([T[:3, 3] for T in boards])
+    R_mean = se3.orthonormalise(np.mean([T[:3, :3] for T in boards], axis=0), tolerance=np.inf)
+    angles = np.degrees([se3.rotation_angle(R_mean.T @ T[:3, :3]) for T in boards])
+    dists = np.linalg.norm(t - t.mean(axis=0), axis=1)
+    return (
+        {"mean": float(angles.mean()), "max": float(angles.max())},
+        {"mean": float(dists.mean()), "max": float(dists.max())},
+    )
+
+
+def eye_in_hand(
+    T_base_robot: list[np.ndarray], T_eih_board: list[np.ndarray], method: str = "park"
+) -> HandEyeResult:
+    """T_robot_eih from the stations (module docstring) by ``method`` (METHODS)."""
+    if method not in METHODS:
+        raise HandEyeError(f"unknown method {method!r}; one of {', '.join(METHODS)}")
+    if len(T_base_robot) != len(T_eih_board):
+        raise HandEyeError(f"{len(T_base_robot)} robot poses but {len(T_eih_board)} board poses")
+    check_stations(T_base_robot)
+    R, t = cv2.calibrateHandEye(
+        [T[:3, :3] for T in T_base_robot],
+        [T[:3, 3] for T in T_base_robot],
+        [T[:3, :3] for T in T_eih_board],
+        [T[:3, 3] for T in T_eih_board],
+        method=METHODS[method],
+    )
+    T = se3.make_T(se3.orthonormalise(R), np.asarray(t, float).ravel())
+    deg, mm = board_spread(T_base_robot, T_eih_board, T)
+    return HandEyeResult(method, T, deg, mm)

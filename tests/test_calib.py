@@ -1,0 +1,182 @@
+"""Calibration: board specs and detection, pose files, eye-in-hand (calib/)."""
+
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from calib.boards import BoardSpecError, detect, parse_board
+from calib.handeye import HandEyeError, board_pose, check_stations, eye_in_hand
+from calib.poses import PoseFileError, read_intrinsics, read_poses
+from mixline import se3
+
+VISP = Path(__file__).resolve().parents[2] / "shared" / "data" / "visp_eye_in_hand"
+K = np.array([[600.0, 0.0, 320.0], [0.0, 600.0, 240.0], [0.0, 0.0, 1.0]])
+
+
+def test_board_specs_and_their_points():
+    b = parse_board("chessboard:9x6:0.0236m")
+    assert (b.kind, b.cols, b.rows) == ("chessboard", 9, 6)
+    assert b.square_mm == pytest.approx(23.6) and b.spec == "chessboard:9x6:23.6mm"
+    pts = b.object_points()
+    assert pts.shape == (54, 3)
+    np.testing.assert_allclose(
+        pts[[0, 1, 9, 53]], [[0, 0, 0], [23.6, 0, 0], [0, 23.6, 0], [188.8, 118.0, 0]]
+    )
+    grid = parse_board("circles:4x3:10mm:asymmetric").object_points()
+    # Rows offset by half a pitch in turn: x = (2 j + i mod 2) s, y = i s.
+    np.testing.assert_allclose(
+        grid[[0, 1, 4, 5, 8]][:, :2], [[0, 0], [20, 0], [10, 10], [30, 10], [0, 20]]
+    )
+    c = parse_board("charuco:7x5:30mm:22mm:DICT_5X5_100")
+    assert c.object_points().shape == (24, 3)  # (7 - 1) x (5 - 1) inner corners
+    for bad, match in [
+        ("chess:9x6:20mm", "expected chessboard"),
+        ("chessboard:9by6:20mm", "not COLSxROWS"),
+        ("chessboard:9x6:20", "not a length"),
+        ("chessboard:1x6:20mm", "at least 2x2"),
+        ("charuco:7x5:30mm:40mm:DICT_5X5_100", "smaller than the square"),
+        ("charuco:7x5:30mm:22mm:DICT_9X9_1", "not an ArUco dictionary"),
+        ("circles:4x11:20mm:hexagonal", "'asymmetric' or nothing"),
+    ]:
+        with pytest.raises(BoardSpecError, match=match):
+            parse_board(bad)
+
+
+def _chessboard_image(board, T_cam_board, size=(640, 480), ppm=6.0):
+    """The board (a white margin one square wide; a white square diagonally beyond the
+    first corner) drawn through K by a homography from a texture of ppm pixels per mm;
+    (image, the true corners' pixels)."""
+    s = board.square_mm
+    w_mm, h_mm = (board.cols + 3) * s, (board.rows + 3) * s
+    u, v = np.meshgrid(np.arange(int(w_mm * ppm)), np.arange(int(h_mm * ppm)))
+    x, y = (u + 0.5) / ppm - 2 * s, (v + 0.5) / ppm - 2 * s  # board mm
+    square = (np.floor(x / s) + np.floor(y / s)).astype(int) % 2
+    inside = (x > -s) & (x < board.cols * s) & (y > -s) & (y < board.rows * s)
+    texture = np.where(inside & (square == 1), 30, 225).astype(np.uint8)  # white beyond 0
+    to_board = np.array(
+        [[1 / ppm, 0, 0.5 / ppm - 2 * s], [0, 1 / ppm, 0.5 / ppm - 2 * s], [0, 0, 1]]
+    )
+    H = K @ np.column_stack([T_cam_board[:3, 0], T_cam_board[:3, 1], T_cam_board[:3, 3]]) @ to_board
+    image = cv2.warpPerspective(texture, H, size, flags=cv2.INTER_AREA, borderValue=225)
+    xyz = se3.transform_points(T_cam_board, board.object_points())
+    return image, xyz[:, :2] / xyz[:, 2:] * K[0, 0] + K[:2, 2]
+
+
+def test_a_chessboard_is_found_to_a_tenth_of_a_pixel_and_its_pose_recovered():
+    board = parse_board("chessboard:9x6:20mm")
+    # Seen from the front: the board's z (into it) points away from the camera.
+    T = se3.make_T(se3.R_from_rpy(np.radians([10.0, 15.0, -10.0])), [-80.0, -50.0, 420.0])
+    image, truth = _chessboard_image(board, T)
+    found = detect(image, board)
+    assert found is not None
+    np.testing.assert_allclose(found.uv_px, truth, atol=0.1)
+    d_mm, a_rad = se3.pose_difference(board_pose(found, K, np.zeros(5)), T)
+    assert d_mm < 0.5 and np.degrees(a_rad) < 0.1
+    assert detect(np.full((480, 640), 128, np.uint8), board) is None
+    # Turned by 180 deg about its centre, the board still starts at the corner with the
+    # white square beyond it: the physical corner, whichever way it lies.
+    centre = np.array([4 * 20.0, 2.5 * 20.0, 0.0])
+    turn = se3.compose(
+        se3.translation(centre), se3.make_T(se3.Rz(np.pi), [0, 0, 0]), se3.translation(-centre)
+    )
+    image, truth = _chessboard_image(board, T @ turn)
+    np.testing.assert_allclose(detect(image, board).uv_px, truth, atol=0.1)
+    assert not board.symmetric and parse_board("chessboard:9x7:20mm").symmetric
+
+
+def test_pose_files_in_mm_or_m_as_matrices_or_vectors(tmp_path):
+    f = tmp_path / "poses.yaml"
+    f.write_text(
+        "units: m\nposes:\n"
+        "  - [[1, 0, 0, 0.4], [0, 1, 0, 0], [0, 0, 1, 0.6], [0, 0, 0, 1]]\n"
+        "  - [0.4, 0.0, 0.6, 0.0, 0.0, 1.5707963267948966]\n"
+    )
+    poses, numbers = read_poses(f)
+    assert numbers is None
+    np.testing.assert_allclose(poses[0][:3, 3], [400, 0, 600])
+    np.testing.assert_allclose(poses[1][:3, :3], se3.Rz(np.pi / 2), atol=1e-12)
+    (tmp_path / "bad.json").write_text('{"poses": [[1, 2, 3, 4, 5, 6]]}')
+    with pytest.raises(PoseFileError, match="state the units"):
+        read_poses(tmp_path / "bad.json")
+    (tmp_path / "bad.yaml").write_text("units: mm\nposes:\n  - [1, 2, 3]\n")
+    with pytest.raises(PoseFileError, match=r"poses\[0\]: a pose is a 4x4 matrix"):
+        read_poses(tmp_path / "bad.yaml")
+    with pytest.raises(PoseFileError, match="no file matches"):
+        read_poses(tmp_path / "none_*.yaml")
+
+
+def test_visp_poses_and_camera_are_read_as_they_are():
+    poses, numbers = read_poses(VISP / "franka_pose_rPe_*.yaml")
+    assert numbers == list(range(1, 9))
+    # franka_pose_rPe_1.yaml: 0.335091 -0.0321497 0.30857 m, theta-u -3.01226 0.0236777 -0.451343
+    np.testing.assert_allclose(poses[0][:3, 3], [335.091, -32.1497, 308.57])
+    np.testing.assert_allclose(
+        se3.axis_angle_from_R(poses[0][:3, :3]), [-3.01226, 0.0236777, -0.451343], atol=1e-6
+    )
+    K_visp, dist, size = read_intrinsics(VISP / "franka_camera.xml")
+    np.testing.assert_allclose(
+        K_visp[[0, 1, 0, 1], [0, 1, 2, 2]],
+        [607.5931396484375, 607.574951171875, 323.46282958984375, 243.25529479980469],
+    )
+    assert size == (640, 480) and np.all(dist == 0)
+
+
+def _stations(n=8, seed=0):
+    """Exact stations round a board: flange poses, the board seen from each."""
+    rng = np.random.default_rng(seed)
+    T_robot_eih = se3.make_T(se3.R_from_rpy(np.radians([90.5, 1.0, -2.0])), [55.0, -35.0, 42.0])
+    T_base_board = se3.make_T(se3.Rx(np.pi), [600.0, 50.0, 0.0])
+    flanges, boards = [], []
+    for _ in range(n):
+        R = se3.R_from_axis_angle(rng.normal(0, 0.35, 3)) @ se3.Rx(np.pi)
+        T_base_robot = se3.make_T(R, np.array([600.0, 50.0, 450.0]) + rng.normal(0, 60, 3))
+        flanges.append(T_base_robot)
+        boards.append(se3.compose(se3.invert(T_robot_eih), se3.invert(T_base_robot), T_base_board))
+    return flanges, boards, T_robot_eih
+
+
+@pytest.mark.parametrize("method", ["tsai", "park", "horaud", "daniilidis"])
+def test_eye_in_hand_from_exact_stations_closes_the_chain(method):
+    flanges, boards, truth = _stations()
+    r = eye_in_hand(flanges, boards, method)
+    d_mm, a_rad = se3.pose_difference(r.T_robot_eih, truth)
+    assert d_mm < 1e-4 and a_rad < 1e-6
+    assert r.residual_mm["max"] < 1e-4 and r.residual_deg["max"] < 1e-5
+
+
+def test_degenerate_stations_are_refused():
+    flanges, boards, _ = _stations()
+    with pytest.raises(HandEyeError, match="at least 3 needed"):
+        check_stations(flanges[:2])
+    turned_about_z = [se3.make_T(se3.Rz(a), [600.0, 0.0, 400.0 + a]) for a in (0.0, 0.4, 0.9, 1.3)]
+    with pytest.raises(HandEyeError, match="parallel axes"):
+        check_stations(turned_about_z)
+    hardly = [se3.make_T(se3.Rz(a), [600.0, 0.0, 400.0]) for a in (0.0, 0.01, 0.02)]
+    with pytest.raises(HandEyeError, match="turns at most"):
+        check_stations(hardly)
+    with pytest.raises(HandEyeError, match="8 robot poses but 7 board poses"):
+        eye_in_hand(flanges, boards[:7])
+
+
+@pytest.mark.skipif(not VISP.is_dir(), reason="needs ../shared/data/visp_eye_in_hand")
+def test_visp_eye_in_hand_matches_the_published_result():
+    """ViSP's Franka data (its README): Park within 1 mm and 0.1 deg of the published
+    eMc, Tsai within 3 mm and 0.5 deg."""
+    board = parse_board("chessboard:9x6:0.0236m")
+    flanges, numbers = read_poses(VISP / "franka_pose_rPe_*.yaml")
+    K_visp, dist, _ = read_intrinsics(VISP / "franka_camera.xml")
+    views = [
+        board_pose(detect(cv2.imread(str(VISP / f"franka_image-{n}.png"), 0), board), K_visp, dist)
+        for n in numbers
+    ]
+    reference = se3.make_T(
+        se3.R_from_axis_angle([0.001783530191, 0.009173747947, 1.581782359]),
+        [57.71519632, -33.92488515, -42.27690244],
+    )
+    for method, mm, deg in (("park", 1.0, 0.1), ("tsai", 3.0, 0.5)):
+        r = eye_in_hand(flanges, views, method)
+        d_mm, a_rad = se3.pose_difference(r.T_robot_eih, reference)
+        assert d_mm < mm and np.degrees(a_rad) < deg, (method, d_mm, np.degrees(a_rad))
+        assert 0.2 < r.residual_deg["mean"] < 1.0 and 2.0 < r.residual_mm["mean"] < 10.0
