@@ -100,14 +100,7 @@ def board_spread(
     boards = [
         se3.compose(A, T_robot_eih, B) for A, B in zip(T_base_robot, T_eih_board, strict=True)
     ]
-    t = np.array([T[:3, 3] for T in boards])
-    R_mean = se3.orthonormalise(np.mean([T[:3, :3] for T in boards], axis=0), tolerance=np.inf)
-    angles = np.degrees([se3.rotation_angle(R_mean.T @ T[:3, :3]) for T in boards])
-    dists = np.linalg.norm(t - t.mean(axis=0), axis=1)
-    return (
-        {"mean": float(angles.mean()), "max": float(angles.max())},
-        {"mean": float(dists.mean()), "max": float(dists.max())},
-    )
+    return _spread(boards, mean_pose(boards))
 
 
 def eye_in_hand(
@@ -129,3 +122,79 @@ def eye_in_hand(
     T = se3.make_T(se3.orthonormalise(R), np.asarray(t, float).ravel())
     deg, mm = board_spread(T_base_robot, T_eih_board, T)
     return HandEyeResult(method, T, deg, mm)
+
+
+def mean_pose(Ts: list[np.ndarray]) -> np.ndarray:
+    """The mean of poses (4, 4) close to each other: the rotation nearest the mean of
+    the rotations, the mean translation."""
+    R = se3.orthonormalise(np.mean([T[:3, :3] for T in Ts], axis=0), tolerance=np.inf)
+    return se3.make_T(R, np.mean([T[:3, 3] for T in Ts], axis=0))
+
+
+def _spread(Ts: list[np.ndarray], T_mean: np.ndarray) -> tuple[dict, dict]:
+    angles = np.degrees([se3.rotation_angle(T_mean[:3, :3].T @ T[:3, :3]) for T in Ts])
+    dists = np.array([np.linalg.norm(T[:3, 3] - T_mean[:3, 3]) for T in Ts])
+    return (
+        {"mean": float(angles.mean()), "max": float(angles.max())},
+        {"mean": float(dists.mean()), "max": float(dists.max())},
+    )
+
+
+@dataclass
+class EyeToHandResult:
+    """T_base_eth (4, 4) mm and how the views (shortcut) or the stations (classic)
+    spread about it: {"mean", "max"} angle deg and distance mm."""
+
+    method: str
+    T_base_eth: np.ndarray
+    residual_deg: dict[str, float]
+    residual_mm: dict[str, float]
+
+
+def eye_to_hand_from_eih(
+    T_base_robot: list[np.ndarray],
+    T_robot_eih: np.ndarray,
+    T_eih_board: list[np.ndarray],
+    T_eth_board: list[np.ndarray],
+) -> EyeToHandResult:
+    """The paper's shortcut (eq. 5): the board where both cameras see it, the robot at
+    G: T_base_eth = G @ T_robot_eih @ T_eih_board @ inv(T_eth_board), from one view or
+    the mean of several (lists of equal length)."""
+    n = {len(T_base_robot), len(T_eih_board), len(T_eth_board)}
+    if len(n) != 1 or 0 in n:
+        raise HandEyeError(
+            f"each view needs a robot pose and both cameras' board poses: got "
+            f"{len(T_base_robot)}, {len(T_eih_board)} and {len(T_eth_board)}"
+        )
+    each = [
+        se3.compose(G, T_robot_eih, C, se3.invert(E))
+        for G, C, E in zip(T_base_robot, T_eih_board, T_eth_board, strict=True)
+    ]
+    T = mean_pose(each)
+    return EyeToHandResult("eih-shortcut", T, *_spread(each, T))
+
+
+def eye_to_hand(
+    T_base_robot: list[np.ndarray], T_eth_board: list[np.ndarray], method: str = "park"
+) -> EyeToHandResult:
+    """The classic way: the board on the flange, seen by the fixed camera from many
+    stations. T_robot_board = inv(G_i) @ T_base_eth @ C_i is then the same for every
+    station: calibrateHandEye with the flange poses inverted (base in the flange's
+    frame) gives T_base_eth in place of the camera in the flange. The residual: the
+    spread of the board in the flange over the stations."""
+    if method not in METHODS:
+        raise HandEyeError(f"unknown method {method!r}; one of {', '.join(METHODS)}")
+    if len(T_base_robot) != len(T_eth_board):
+        raise HandEyeError(f"{len(T_base_robot)} robot poses but {len(T_eth_board)} board poses")
+    check_stations(T_base_robot)
+    inv = [se3.invert(G) for G in T_base_robot]
+    R, t = cv2.calibrateHandEye(
+        [T[:3, :3] for T in inv],
+        [T[:3, 3] for T in inv],
+        [T[:3, :3] for T in T_eth_board],
+        [T[:3, 3] for T in T_eth_board],
+        method=METHODS[method],
+    )
+    T = se3.make_T(se3.orthonormalise(R), np.asarray(t, float).ravel())
+    boards = [se3.compose(G, T, C) for G, C in zip(inv, T_eth_board, strict=True)]
+    return EyeToHandResult(method, T, *_spread(boards, mean_pose(boards)))

@@ -180,3 +180,23 @@ def test_visp_eye_in_hand_matches_the_published_result():
         d_mm, a_rad = se3.pose_difference(r.T_robot_eih, reference)
         assert d_mm < mm and np.degrees(a_rad) < deg, (method, d_mm, np.degrees(a_rad))
         assert 0.2 < r.residual_deg["mean"] < 1.0 and 2.0 < r.residual_mm["mean"] < 10.0
+
+
+def test_the_papers_shortcut_and_the_classic_eye_to_hand_agree_on_exact_views():
+    from calib.handeye import eye_to_hand, eye_to_hand_from_eih
+
+    flanges, eih_boards, T_robot_eih = _stations()
+    T_base_eth = se3.make_T(se3.Rx(np.pi) @ se3.Rz(0.03), [700.0, -90.0, 1640.0])
+    T_base_board = se3.compose(flanges[0], T_robot_eih, eih_boards[0])
+    eth_board = se3.compose(se3.invert(T_base_eth), T_base_board)
+    one = eye_to_hand_from_eih(flanges[:1], T_robot_eih, eih_boards[:1], [eth_board])
+    d_mm, a_rad = se3.pose_difference(one.T_base_eth, T_base_eth)
+    assert d_mm < 1e-6 and a_rad < 1e-9 and one.residual_mm["max"] == 0.0
+    # The classic way: the board on the flange, the fixed camera sees it at each station.
+    T_robot_board = se3.make_T(se3.Ry(0.2), [0.0, 30.0, 120.0])
+    seen = [se3.compose(se3.invert(T_base_eth), G, T_robot_board) for G in flanges]
+    classic = eye_to_hand(flanges, seen, "park")
+    d_mm, a_rad = se3.pose_difference(classic.T_base_eth, T_base_eth)
+    assert d_mm < 1e-4 and a_rad < 1e-6 and classic.residual_mm["max"] < 1e-4
+    with pytest.raises(HandEyeError, match="each view needs"):
+        eye_to_hand_from_eih(flanges[:2], T_robot_eih, eih_boards[:2], [eth_board])
