@@ -200,3 +200,33 @@ def test_the_papers_shortcut_and_the_classic_eye_to_hand_agree_on_exact_views():
     assert d_mm < 1e-4 and a_rad < 1e-6 and classic.residual_mm["max"] < 1e-4
     with pytest.raises(HandEyeError, match="each view needs"):
         eye_to_hand_from_eih(flanges[:2], T_robot_eih, eih_boards[:2], [eth_board])
+
+
+def test_intrinsics_from_rendered_views_recover_the_camera_and_set_aside_a_bad_view():
+    from calib.intrinsics import CalibrationError, calibrate_intrinsics, coverage_image
+
+    board = parse_board("chessboard:9x6:20mm")
+    rng = np.random.default_rng(3)
+    detections, names = [], []
+    for i in range(12):
+        R = se3.R_from_rpy(rng.uniform(-0.45, 0.45, 3))
+        t = [rng.uniform(-110, -50), rng.uniform(-80, -30), rng.uniform(330, 480)]
+        image, _ = _chessboard_image(board, se3.make_T(R, t))
+        detections.append(detect(image, board))
+        names.append(f"view{i}")
+    assert all(d is not None for d in detections)
+    bad = detections[5]
+    bad.uv_px = bad.uv_px + rng.normal(0, 3.0, bad.uv_px.shape)  # a view gone wrong
+    detections.append(None)
+    names.append("blank")
+    cal = calibrate_intrinsics(detections, names, (640, 480))
+    fx_fy_cx_cy = ([0, 1, 0, 1], [0, 1, 2, 2])
+    np.testing.assert_allclose(cal.K[fx_fy_cx_cy], K[fx_fy_cx_cy], rtol=0.005)  # 0.5 %
+    assert cal.rms_px < 0.2
+    by_name = {v.name: v for v in cal.views}
+    assert not by_name["view5"].used and "3x the median" in by_name["view5"].reason
+    assert by_name["blank"].reason == "board not found" and by_name["view0"].used
+    picture = coverage_image(detections, (640, 480))
+    assert picture.shape == (480, 640, 3) and picture.std() > 10
+    with pytest.raises(CalibrationError, match="at least 3 needed"):
+        calibrate_intrinsics(detections[:2], names[:2], (640, 480))
