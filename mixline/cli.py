@@ -80,6 +80,8 @@ def _pose_from_json(data: Any, key: str, what: str) -> np.ndarray:
     """A pose from ``{key: 4x4}``, ``{"xyz_mm": .., "rpy_deg": ..}`` or a bare 4x4 list."""
     if isinstance(data, dict) and key in data:
         matrix = data[key]
+        if isinstance(matrix, dict) and "matrix" in matrix:  # the configs' {matrix: 4x4}
+            matrix = matrix["matrix"]
     elif isinstance(data, dict) and {"xyz_mm", "rpy_deg"} <= data.keys():
         try:
             return se3.T_from_xyz_rpy_deg(data["xyz_mm"], data["rpy_deg"])
@@ -346,6 +348,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     le.add_argument("--json", type=Path, metavar="OUT", help="also write the results here")
     le.add_argument("--limit", type=int, help="only the first N images")
+    _add_calib(sub)
     ex = sub.add_parser("export", help="a checkpoint as an ONNX file, checked in onnxruntime")
     ex.add_argument("--checkpoint", type=Path, default=REFERENCE_MODEL, help="checkpoint (.pt)")
     ex.add_argument("--out", type=Path, required=True, metavar="MODEL.onnx", help="ONNX file")
@@ -362,6 +365,130 @@ def build_parser() -> argparse.ArgumentParser:
         "--calibration-images", type=int, default=64, help="how many of them (default 64)"
     )
     return parser
+
+
+BOARD_HELP = (
+    "board SPEC: chessboard:9x6:23.6mm, charuco:7x5:30mm:22mm:DICT_5X5_100, "
+    "circles:4x11:20mm:asymmetric"
+)
+
+
+def _add_calib(sub) -> None:
+    calib = sub.add_parser(
+        "calib", help="camera intrinsics and hand-eye calibration"
+    ).add_subparsers(dest="calib_command", required=True, metavar="COMMAND")
+
+    def common(p, poses: bool = True, intrinsics: bool = True) -> None:
+        p.add_argument("--board", required=True, metavar="SPEC", help=BOARD_HELP)
+        if poses:
+            p.add_argument(
+                "--poses",
+                required=True,
+                metavar="FILE|GLOB",
+                help="robot poses (YAML/JSON, or one file per station)",
+            )
+        if intrinsics:
+            p.add_argument(
+                "--intrinsics",
+                required=True,
+                metavar="FILE",
+                help="camera intrinsics (mixline's or ViSP's XML)",
+            )
+        p.add_argument("--out", type=Path, required=True, metavar="FILE", help="result (YAML)")
+        p.add_argument(
+            "--update-cell",
+            type=Path,
+            metavar="CELL.yaml",
+            help="also write it into this cell config (a backup kept)",
+        )
+
+    intr = calib.add_parser("intrinsics", help="board images -> K, distortion, per-view errors")
+    intr.add_argument("--images", required=True, metavar="GLOB", help="board images")
+    common(intr, poses=False, intrinsics=False)
+    intr.add_argument(
+        "--coverage", type=Path, metavar="PNG", help="a picture of the corners' coverage"
+    )
+    intr.add_argument(
+        "--camera",
+        choices=["guidance", "inspection"],
+        default="guidance",
+        help="which camera --update-cell updates",
+    )
+    eih = calib.add_parser(
+        "eye-in-hand", help="the gripper camera's pose on the flange, T_robot_eih"
+    )
+    eih.add_argument(
+        "--images", required=True, metavar="GLOB", help="the gripper camera's board images"
+    )
+    common(eih)
+    eih.add_argument(
+        "--method",
+        choices=[*METHOD_NAMES, "all"],
+        default="park",
+        help="calibrateHandEye's method (all: side by side; Park's kept)",
+    )
+    eth = calib.add_parser(
+        "eye-to-hand", help="the fixed camera, classic: the board on the flange, T_base_eth"
+    )
+    eth.add_argument(
+        "--images", required=True, metavar="GLOB", help="the fixed camera's board images"
+    )
+    common(eth)
+    eth.add_argument(
+        "--method", choices=METHOD_NAMES, default="park", help="calibrateHandEye's method"
+    )
+    short = calib.add_parser(
+        "eye-to-hand-from-eih",
+        help="the fixed camera from views both cameras share (the paper's eq. 5)",
+    )
+    short.add_argument(
+        "--eih-images", required=True, metavar="GLOB", help="the gripper camera's images"
+    )
+    short.add_argument(
+        "--eth-images", required=True, metavar="GLOB", help="the fixed camera's images, same order"
+    )
+    short.add_argument("--eih-intrinsics", required=True, metavar="FILE")
+    short.add_argument("--eth-intrinsics", required=True, metavar="FILE")
+    short.add_argument(
+        "--eih",
+        type=Path,
+        metavar="FILE",
+        help="T_robot_eih (eye-in-hand's output; default: the cell's)",
+    )
+    common(short, intrinsics=False)
+
+
+METHOD_NAMES = ["tsai", "park", "horaud", "andreff", "daniilidis"]
+
+
+def cmd_calib(args: argparse.Namespace) -> dict:
+    from calib import cli as calib_cli
+
+    try:
+        if args.calib_command == "intrinsics":
+            return calib_cli.cmd_intrinsics(args)
+        if args.calib_command == "eye-in-hand":
+            return calib_cli.cmd_eye_in_hand(args)
+        if args.calib_command == "eye-to-hand":
+            return calib_cli.cmd_eye_to_hand(args)
+        if args.eih:
+            data = (
+                _read_json(str(args.eih), "--eih")
+                if args.eih.suffix == ".json"
+                else _read_yaml(args.eih)
+            )
+            T_robot_eih = _pose_from_json(data, "T_robot_eih", "--eih")
+        else:
+            T_robot_eih = Cell.load(args.cell).T_robot_eih
+        return calib_cli.cmd_eye_to_hand_from_eih(args, T_robot_eih)
+    except calib_cli.CalibError as exc:
+        raise UsageError(str(exc)) from None
+
+
+def _read_yaml(path: Path) -> Any:
+    from mixline.yamlio import read_yaml
+
+    return read_yaml(path)
 
 
 def cmd_export(args: argparse.Namespace) -> dict:
@@ -596,6 +723,9 @@ def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     args = build_parser().parse_args(_join_list_values(argv))
     try:
+        if args.command == "calib":
+            print(_dumps(cmd_calib(args)))
+            return 0
         if args.command in ("eval", "export"):
             print(_dumps(cmd_eval(args) if args.command == "eval" else cmd_export(args)))
             return 0

@@ -230,3 +230,51 @@ def test_intrinsics_from_rendered_views_recover_the_camera_and_set_aside_a_bad_v
     assert picture.shape == (480, 640, 3) and picture.std() > 10
     with pytest.raises(CalibrationError, match="at least 3 needed"):
         calibrate_intrinsics(detections[:2], names[:2], (640, 480))
+
+
+@pytest.mark.skipif(not VISP.is_dir(), reason="needs ../shared/data/visp_eye_in_hand")
+def test_the_calib_commands_write_results_and_update_a_cell_with_a_backup(tmp_path, capsys):
+    import shutil
+
+    import yaml
+
+    from mixline.cell import Cell
+    from mixline.cli import main
+    from mixline.config import CONFIG_DIR
+
+    cell = tmp_path / "cell.yaml"
+    shutil.copy(CONFIG_DIR / "cell.yaml", cell)
+    args = [
+        "calib", "eye-in-hand", "--images", str(VISP / "franka_image-*.png"),
+        "--poses", str(VISP / "franka_pose_rPe_*.yaml"),
+        "--intrinsics", str(VISP / "franka_camera.xml"), "--board", "chessboard:9x6:23.6mm",
+        "--method", "all", "--out", str(tmp_path / "eih.yaml"), "--update-cell", str(cell),
+    ]  # fmt: skip
+    assert main(args) == 0
+    out = yaml.safe_load((tmp_path / "eih.yaml").read_text())
+    assert out["method"] == "park" and set(out["methods"]) == {
+        "tsai",
+        "park",
+        "horaud",
+        "andreff",
+        "daniilidis",
+    }
+    T = np.array(out["T_robot_eih"]["matrix"])
+    np.testing.assert_allclose(Cell.load(cell).T_robot_eih, T, atol=1e-6)
+    assert "# Hand-eye calibration" in cell.read_text()  # the comments kept
+    assert len(list(tmp_path.glob("cell.yaml.bak-*"))) == 1
+    capsys.readouterr()
+    # Bad input: one line, exit 2.
+    poses = tmp_path / "poses.yaml"
+    poses.write_text("units: m\nposes:\n  - [0, 0, 0, 0, 0, 0]\n")
+    for bad, match in [
+        (["--poses", str(poses)], "8 images but 1 poses"),
+        (["--images", str(tmp_path / "none*.png")], "no image matches"),
+        (["--intrinsics", str(tmp_path / "none.xml")], "not a readable XML"),
+    ]:
+        changed = list(args[:-2])
+        key = bad[0]
+        changed[changed.index(key) + 1] = bad[1]
+        assert main(changed) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and match in err[0], err

@@ -1,0 +1,310 @@
+"""``mixline calib ...``: the calibration commands (the argument parsing is
+mixline.cli's; this module does the work and raises CalibError for what the user must
+fix, which the CLI prints on one line).
+
+Images are matched to robot poses by the number in their file names when the poses are
+one file per station (a glob), else in the order of those numbers. A view where the
+board is not found is listed and left out, with its pose.
+"""
+
+from __future__ import annotations
+
+import glob as globbing
+import re
+import shutil
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+import yaml
+
+from calib.boards import Board, BoardSpecError, Detection, detect, parse_board
+from calib.handeye import (
+    METHODS,
+    HandEyeError,
+    board_pose,
+    eye_in_hand,
+    eye_to_hand,
+    eye_to_hand_from_eih,
+)
+from calib.intrinsics import CalibrationError, calibrate_intrinsics, coverage_image
+from calib.poses import PoseFileError, read_intrinsics, read_poses, station_number
+from mixline.fileio import atomic_write_bytes, atomic_write_text
+from mixline.yamlio import ConfigError
+
+
+class CalibError(ValueError):
+    """What the user must fix (files, counts, a degenerate set); one line."""
+
+
+def _images(pattern: str) -> list[Path]:
+    paths = [Path(p) for p in globbing.glob(pattern)]
+    if not paths:
+        raise CalibError(f"{pattern}: no image matches")
+    try:
+        return sorted(paths, key=station_number)
+    except PoseFileError:
+        return sorted(paths)
+
+
+def _read(path: Path) -> np.ndarray:
+    if path.stat().st_size == 0:
+        raise CalibError(f"{path}: the file is empty")
+    image = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
+    if image is None:
+        raise CalibError(f"{path}: not an image OpenCV can read")
+    return image
+
+
+def _board(spec: str, for_poses: bool) -> Board:
+    try:
+        board = parse_board(spec)
+    except BoardSpecError as exc:
+        raise CalibError(str(exc)) from None
+    if for_poses and board.symmetric:
+        raise CalibError(
+            f"board {spec!r} looks the same turned by 180 deg (both counts odd or both even): "
+            "its pose is ambiguous; use one with an odd and an even count (9x6)"
+        )
+    return board
+
+
+def _detect_all(paths: list[Path], board: Board) -> tuple[list[Detection | None], tuple[int, int]]:
+    found, size = [], None
+    for p in paths:
+        image = _read(p)
+        h, w = image.shape
+        if size is not None and size != (w, h):
+            raise CalibError(f"{p}: {w} x {h}, the others {size[0]} x {size[1]}")
+        size = (w, h)
+        found.append(detect(image, board))
+    return found, size
+
+
+def _stations(images: list[Path], poses_arg: str) -> tuple[list[Path], list[np.ndarray]]:
+    """Images and robot poses paired (module docstring)."""
+    try:
+        poses, numbers = read_poses(poses_arg)
+    except PoseFileError as exc:
+        raise CalibError(str(exc)) from None
+    if numbers is None:
+        if len(poses) != len(images):
+            raise CalibError(f"{len(images)} images but {len(poses)} poses in {poses_arg}")
+        return images, poses
+    by_number = dict(zip(numbers, poses, strict=True))
+    pairs = []
+    for p in images:
+        n = station_number(p)
+        if n not in by_number:
+            raise CalibError(f"{p}: no pose file numbered {n} in {poses_arg}")
+        pairs.append((p, by_number[n]))
+    if len(pairs) != len(poses):
+        extra = sorted(set(numbers) - {station_number(p) for p in images})
+        raise CalibError(f"poses numbered {extra} have no image")
+    return [p for p, _ in pairs], [T for _, T in pairs]
+
+
+def _intrinsics(path: str) -> tuple[np.ndarray, np.ndarray]:
+    try:
+        K, dist, _ = read_intrinsics(path)
+    except PoseFileError as exc:
+        raise CalibError(str(exc)) from None
+    return K, dist
+
+
+def _matrix_yaml(T: np.ndarray) -> list[list[float]]:
+    return [[round(float(x), 9) for x in row] for row in T]
+
+
+def _views_found(paths, detections) -> tuple[list[int], list[str]]:
+    used = [i for i, d in enumerate(detections) if d is not None]
+    missing = [str(paths[i]) for i, d in enumerate(detections) if d is None]
+    return used, missing
+
+
+def cmd_intrinsics(args) -> dict:
+    board = _board(args.board, for_poses=False)
+    paths = _images(args.images)
+    detections, size = _detect_all(paths, board)
+    try:
+        cal = calibrate_intrinsics(detections, [str(p) for p in paths], size)
+    except CalibrationError as exc:
+        raise CalibError(str(exc)) from None
+    out = {"board": board.spec, **cal.to_json()}
+    atomic_write_text(args.out, yaml.safe_dump(out, sort_keys=False, default_flow_style=None))
+    if args.coverage:
+        _, buf = cv2.imencode(".png", coverage_image(detections, size))
+        atomic_write_bytes(args.coverage, buf.tobytes())
+    if args.update_cell:
+        change = {"K": cal.K, "dist": cal.dist, "image_size": size}
+        _update_cell(args.update_cell, {("cameras", args.camera): change})
+    return out
+
+
+def _board_poses(paths, detections, K, dist):
+    return [board_pose(d, K, dist) for d in detections if d is not None]
+
+
+def cmd_eye_in_hand(args) -> dict:
+    board = _board(args.board, for_poses=True)
+    images, poses = _stations(_images(args.images), args.poses)
+    K, dist = _intrinsics(args.intrinsics)
+    detections, _ = _detect_all(images, board)
+    used, missing = _views_found(images, detections)
+    flanges = [poses[i] for i in used]
+    boards = _board_poses(images, detections, K, dist)
+    methods = list(METHODS) if args.method == "all" else [args.method]
+    try:
+        results = [eye_in_hand(flanges, boards, m) for m in methods]
+    except HandEyeError as exc:
+        raise CalibError(f"{exc} ({len(used)} stations with the board found)") from None
+    best = results[0] if len(results) == 1 else next(r for r in results if r.method == "park")
+    out = {
+        "T_robot_eih": {"matrix": _matrix_yaml(best.T_robot_eih)},
+        "method": best.method,
+        "board": board.spec,
+        "stations": len(used),
+        "board_not_found": missing,
+        "methods": {
+            r.method: {
+                "T_robot_eih": {"matrix": _matrix_yaml(r.T_robot_eih)},
+                "residual_deg": r.residual_deg,
+                "residual_mm": r.residual_mm,
+            }
+            for r in results
+        },
+    }
+    atomic_write_text(args.out, yaml.safe_dump(out, sort_keys=False, default_flow_style=None))
+    if args.update_cell:
+        _update_cell(args.update_cell, {("T_robot_eih",): best.T_robot_eih})
+    return out
+
+
+def cmd_eye_to_hand(args) -> dict:
+    board = _board(args.board, for_poses=True)
+    images, poses = _stations(_images(args.images), args.poses)
+    K, dist = _intrinsics(args.intrinsics)
+    detections, _ = _detect_all(images, board)
+    used, missing = _views_found(images, detections)
+    try:
+        r = eye_to_hand(
+            [poses[i] for i in used], _board_poses(images, detections, K, dist), args.method
+        )
+    except HandEyeError as exc:
+        raise CalibError(f"{exc} ({len(used)} stations with the board found)") from None
+    out = {
+        "T_base_eth": {"matrix": _matrix_yaml(r.T_base_eth)},
+        "method": r.method,
+        "board": board.spec,
+        "stations": len(used),
+        "board_not_found": missing,
+        "residual_deg": r.residual_deg,
+        "residual_mm": r.residual_mm,
+    }
+    atomic_write_text(args.out, yaml.safe_dump(out, sort_keys=False, default_flow_style=None))
+    if args.update_cell:
+        _update_cell(args.update_cell, {("T_base_eth",): r.T_base_eth})
+    return out
+
+
+def cmd_eye_to_hand_from_eih(args, T_robot_eih: np.ndarray) -> dict:
+    board = _board(args.board, for_poses=True)
+    eih_images, poses = _stations(_images(args.eih_images), args.poses)
+    eth_images = _images(args.eth_images)
+    if len(eth_images) != len(eih_images):
+        raise CalibError(
+            f"{len(eih_images)} eye-in-hand images but {len(eth_images)} guidance images"
+        )
+    K_eih, dist_eih = _intrinsics(args.eih_intrinsics)
+    K_eth, dist_eth = _intrinsics(args.eth_intrinsics)
+    eih_found, _ = _detect_all(eih_images, board)
+    eth_found, _ = _detect_all(eth_images, board)
+    both = [
+        i for i in range(len(eih_images)) if eih_found[i] is not None and eth_found[i] is not None
+    ]
+    if not both:
+        raise CalibError("no view where both cameras see the whole board")
+    try:
+        r = eye_to_hand_from_eih(
+            [poses[i] for i in both],
+            T_robot_eih,
+            [board_pose(eih_found[i], K_eih, dist_eih) for i in both],
+            [board_pose(eth_found[i], K_eth, dist_eth) for i in both],
+        )
+    except HandEyeError as exc:
+        raise CalibError(str(exc)) from None
+    out = {
+        "T_base_eth": {"matrix": _matrix_yaml(r.T_base_eth)},
+        "method": r.method,
+        "board": board.spec,
+        "views": len(both),
+        "residual_deg": r.residual_deg,
+        "residual_mm": r.residual_mm,
+    }
+    atomic_write_text(args.out, yaml.safe_dump(out, sort_keys=False, default_flow_style=None))
+    if args.update_cell:
+        _update_cell(args.update_cell, {("T_base_eth",): r.T_base_eth})
+    return out
+
+
+def _block(key: str, T: np.ndarray, indent: str = "") -> str:
+    rows = "".join(f"{indent}    - [{', '.join(f'{x:.9g}' for x in row)}]\n" for row in T)
+    return f"{indent}{key}:\n{indent}  matrix:\n{rows}"
+
+
+def _update_cell(path: Path, changes: dict) -> None:
+    """Write the changes into the cell config in place, its comments kept: each
+    top-level pose (T_base_eth, T_robot_eih) replaced whole, a camera's K and dist
+    replaced. The new file is validated (loaded as a cell) before it replaces the old,
+    which is kept beside it as NAME.bak-YYYYmmdd-HHMMSS."""
+    from mixline.cell import Cell
+
+    path = Path(path)
+    text = path.read_text()
+    for key, value in changes.items():
+        if key[0] in ("T_base_eth", "T_robot_eih"):
+            pattern = re.compile(rf"^{key[0]}:\n(?:[ \t]+.*\n)+", re.M)
+            if not pattern.search(text):
+                raise CalibError(f"{path}: no top-level {key[0]} to replace")
+            text = pattern.sub(lambda _m, k=key[0], T=value: _block(k, T), text, count=1)
+        else:  # ("cameras", name): K and dist of that camera
+            name = key[1]
+            m = re.search(rf"^  {name}:\n((?:    .*\n|\s*\n)+)", text, re.M)
+            if not m:
+                raise CalibError(f"{path}: no camera {name!r} under cameras")
+            body = m.group(1)
+            res = re.search(r"^    resolution_px: \[(\d+), (\d+)\]", body, re.M)
+            size = tuple(value["image_size"])
+            if res and (int(res.group(1)), int(res.group(2))) != size:
+                raise CalibError(
+                    f"{path}: camera {name!r} is {res.group(1)} x {res.group(2)}, "
+                    f"the images {size[0]} x {size[1]}: not updated"
+                )
+            K_text = "".join(
+                f"      - [{', '.join(f'{x:.9g}' for x in row)}]\n" for row in value["K"]
+            )
+            body = re.sub(
+                r"^    K:\n(?:      - .*\n)+", f"    K:\n{K_text}", body, count=1, flags=re.M
+            )
+            dist_text = ", ".join(f"{x:.9g}" for x in value["dist"])
+            body = re.sub(
+                r"^    dist: \[[^\]]*\](.*)\n",
+                lambda d, dist_text=dist_text: f"    dist: [{dist_text}]{d.group(1)}\n",
+                body,
+                count=1,
+                flags=re.M,
+            )
+            text = text[: m.start(1)] + body + text[m.end(1) :]
+    check = path.with_name(f"{path.name}.check-{time.time_ns()}.yaml")
+    try:
+        check.write_text(text)
+        Cell.load(check)
+    except (ConfigError, ValueError) as exc:
+        raise CalibError(
+            f"{path}: the updated config would not load ({exc}); left as it was"
+        ) from None
+    finally:
+        check.unlink(missing_ok=True)
+    shutil.copy2(path, path.with_name(f"{path.name}.bak-{time.strftime('%Y%m%d-%H%M%S')}"))
+    atomic_write_text(path, text)
