@@ -278,3 +278,23 @@ def test_the_calib_commands_write_results_and_update_a_cell_with_a_backup(tmp_pa
         assert main(changed) == 2
         err = capsys.readouterr().err.strip().splitlines()
         assert len(err) == 1 and match in err[0], err
+
+
+def test_a_simulated_eye_in_hand_calibration_recovers_the_cells_camera():
+    from calib.sim import CalibrationSim, noisy_board_poses, noisy_flanges
+    from mixline.cell import Cell
+
+    cell = Cell.load()
+    sim = CalibrationSim(cell, parse_board("chessboard:9x6:30mm"), scale=0.5, seed=4)
+    views = sim.eye_in_hand_views(8)
+    for T_base_robot in views.T_base_robot:
+        assert cell.robot.ik(T_base_robot).reachable
+    rng = np.random.default_rng(0)
+    boards = noisy_board_poses(views, sim.eih, sim.board, 0.05, rng)
+    for found, truth in zip(boards, views.T_cam_board, strict=True):
+        d_mm, a_rad = se3.pose_difference(found, truth)
+        assert d_mm < 1.0 and np.degrees(a_rad) < 0.1
+    flanges = noisy_flanges(views.T_base_robot, cell.robot.repeatability_mm, rng)
+    r = eye_in_hand(flanges, boards, "park")
+    d_mm, a_rad = se3.pose_difference(r.T_robot_eih, cell.T_robot_eih)
+    assert d_mm < 0.5 and np.degrees(a_rad) < 0.05, (d_mm, np.degrees(a_rad))
