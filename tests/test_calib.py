@@ -298,3 +298,65 @@ def test_a_simulated_eye_in_hand_calibration_recovers_the_cells_camera():
     r = eye_in_hand(flanges, boards, "park")
     d_mm, a_rad = se3.pose_difference(r.T_robot_eih, cell.T_robot_eih)
     assert d_mm < 0.5 and np.degrees(a_rad) < 0.05, (d_mm, np.degrees(a_rad))
+
+
+def test_both_eye_to_hand_commands_on_simulated_views(tmp_path, capsys):
+    """Rendered views written as files, then the commands as a user runs them."""
+    import json
+
+    import yaml
+
+    from calib.sim import CalibrationSim
+    from mixline.cell import Cell
+    from mixline.cli import main
+
+    cell = Cell.load()
+    sim = CalibrationSim(cell, parse_board("chessboard:9x6:30mm"), scale=0.5, seed=5)
+
+    def write(views, folder, lens):
+        (tmp_path / folder).mkdir()
+        for i, image in enumerate(views.images, start=1):
+            cv2.imwrite(str(tmp_path / folder / f"view_{i}.png"), image)
+        cam = lens.camera
+        intr = {
+            "K": cam.K.tolist(),
+            "dist": cam.dist.tolist(),
+            "image_size": [cam.width_px, cam.height_px],
+        }
+        (tmp_path / f"{folder}.yaml").write_text(yaml.safe_dump(intr))
+
+    eih, eth = sim.shared_views(3)
+    write(eih, "eih", sim.eih)
+    write(eth, "eth", sim.eth)
+    (tmp_path / "shared.json").write_text(
+        json.dumps({"units": "mm", "poses": [T.tolist() for T in eih.T_base_robot]})
+    )
+    eih_out = tmp_path / "eih_result.yaml"
+    eih_out.write_text(yaml.safe_dump({"T_robot_eih": {"matrix": cell.T_robot_eih.tolist()}}))
+    board = ["--board", "chessboard:9x6:30mm"]
+    assert main([
+        "calib", "eye-to-hand-from-eih", "--eih-images", str(tmp_path / "eih/*.png"),
+        "--eth-images", str(tmp_path / "eth/*.png"), "--poses", str(tmp_path / "shared.json"),
+        "--eih-intrinsics", str(tmp_path / "eih.yaml"),
+        "--eth-intrinsics", str(tmp_path / "eth.yaml"),
+        "--eih", str(eih_out), *board, "--out", str(tmp_path / "short.yaml"),
+    ]) == 0  # fmt: skip
+    short = np.array(yaml.safe_load((tmp_path / "short.yaml").read_text())["T_base_eth"]["matrix"])
+    d_mm, a_rad = se3.pose_difference(short, cell.T_base_eth)
+    assert d_mm < 5.0 and np.degrees(a_rad) < 0.2
+    held = sim.eye_to_hand_views(6, se3.translation([0.0, 0.0, 60.0]))
+    write(held, "held", sim.eth)
+    (tmp_path / "held.json").write_text(
+        json.dumps({"units": "mm", "poses": [T.tolist() for T in held.T_base_robot]})
+    )
+    assert main([
+        "calib", "eye-to-hand", "--images", str(tmp_path / "held/*.png"),
+        "--poses", str(tmp_path / "held.json"), "--intrinsics", str(tmp_path / "held.yaml"),
+        *board, "--out", str(tmp_path / "classic.yaml"),
+    ]) == 0  # fmt: skip
+    classic = np.array(
+        yaml.safe_load((tmp_path / "classic.yaml").read_text())["T_base_eth"]["matrix"]
+    )
+    d_mm, a_rad = se3.pose_difference(classic, cell.T_base_eth)
+    assert d_mm < 2.0 and np.degrees(a_rad) < 0.1
+    capsys.readouterr()
