@@ -23,7 +23,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from calib.boards import Board, detect
+from calib.boards import Board, Detection, detect
 from calib.handeye import (
     board_pose,
     eye_in_hand,
@@ -236,17 +236,22 @@ class CalibrationSim:
         return out
 
 
+def detect_all(views: Views, board: Board) -> list[Detection]:
+    """The board detected in each rendered image (RuntimeError where it is not)."""
+    found = [detect(image, board) for image in views.images]
+    if any(d is None for d in found):
+        raise RuntimeError("the board was not found in a rendered view")
+    return found
+
+
 def noisy_board_poses(
-    views: Views, lens: Lens, board: Board, corner_px: float, rng
+    detections: list[Detection], lens: Lens, corner_px: float, rng
 ) -> list[np.ndarray]:
-    """Detect the board in each image, move each corner by N(0, corner_px), PnP."""
+    """Each detection's corners moved by N(0, corner_px), then PnP: T_cam_board each."""
     poses = []
-    for image in views.images:
-        found = detect(image, board)
-        if found is None:
-            raise RuntimeError("the board was not found in a rendered view")
-        found.uv_px = found.uv_px + rng.normal(0, corner_px, found.uv_px.shape)
-        poses.append(board_pose(found, lens.camera.K, lens.camera.dist))
+    for found in detections:
+        noisy = Detection(found.uv_px + rng.normal(0, corner_px, found.uv_px.shape), found.xyz_mm)
+        poses.append(board_pose(noisy, lens.camera.K, lens.camera.dist))
     return poses
 
 
@@ -264,35 +269,42 @@ def errors(T: np.ndarray, truth: np.ndarray) -> tuple[float, float]:
     return float(d_mm), float(np.degrees(a_rad))
 
 
-def one_trial(sim: CalibrationSim, n: int, corner_px: float, methods: list[str], rng) -> dict:
-    """Every calibration once from n stations (n shared views for the shortcut, which
-    starts from Park's T_robot_eih): {"eye_in_hand": {method: (mm, deg)}, "shortcut":
-    (mm, deg), "classic": {method: (mm, deg)}} against the cell's truth."""
+def one_trial(sim: CalibrationSim, n: int, noises_px: list[float], methods: list[str], rng) -> dict:
+    """Every calibration from n stations (n shared views for the shortcut, which starts
+    from Park's T_robot_eih), the views rendered and detected once, then for each corner
+    noise: {noise: {"eye_in_hand": {method: (mm, deg)}, "shortcut": (mm, deg),
+    "classic": {method: (mm, deg)}}} against the cell's truth."""
     cell = sim.cell
     rep = cell.robot.repeatability_mm
     views = sim.eye_in_hand_views(n)
-    flanges = noisy_flanges(views.T_base_robot, rep, rng)
-    boards = noisy_board_poses(views, sim.eih, sim.board, corner_px, rng)
-    out: dict = {"eye_in_hand": {}, "classic": {}}
-    for m in methods:
-        out["eye_in_hand"][m] = errors(
-            eye_in_hand(flanges, boards, m).T_robot_eih, cell.T_robot_eih
-        )
-    park = eye_in_hand(flanges, boards, "park").T_robot_eih
     shared_eih, shared_eth = sim.shared_views(n)
-    short = eye_to_hand_from_eih(
-        noisy_flanges(shared_eih.T_base_robot, rep, rng),
-        park,
-        noisy_board_poses(shared_eih, sim.eih, sim.board, corner_px, rng),
-        noisy_board_poses(shared_eth, sim.eth, sim.board, corner_px, rng),
-    )
-    out["shortcut"] = errors(short.T_base_eth, cell.T_base_eth)
-    T_robot_board = se3.translation([0.0, 0.0, 60.0])  # 60 mm past the flange, face out
-    held = sim.eye_to_hand_views(n, T_robot_board)
-    held_boards = noisy_board_poses(held, sim.eth, sim.board, corner_px, rng)
-    held_flanges = noisy_flanges(held.T_base_robot, rep, rng)
-    for m in methods:
-        out["classic"][m] = errors(
-            eye_to_hand(held_flanges, held_boards, m).T_base_eth, cell.T_base_eth
+    held = sim.eye_to_hand_views(n, se3.translation([0.0, 0.0, 60.0]))  # the board on the flange
+    found = {
+        "eih": detect_all(views, sim.board),
+        "shared_eih": detect_all(shared_eih, sim.board),
+        "shared_eth": detect_all(shared_eth, sim.board),
+        "held": detect_all(held, sim.board),
+    }
+    out = {}
+    for noise in noises_px:
+        flanges = noisy_flanges(views.T_base_robot, rep, rng)
+        boards = noisy_board_poses(found["eih"], sim.eih, noise, rng)
+        r: dict = {"eye_in_hand": {}, "classic": {}}
+        for m in methods:
+            T = eye_in_hand(flanges, boards, m).T_robot_eih
+            r["eye_in_hand"][m] = errors(T, cell.T_robot_eih)
+        park = eye_in_hand(flanges, boards, "park").T_robot_eih
+        short = eye_to_hand_from_eih(
+            noisy_flanges(shared_eih.T_base_robot, rep, rng),
+            park,
+            noisy_board_poses(found["shared_eih"], sim.eih, noise, rng),
+            noisy_board_poses(found["shared_eth"], sim.eth, noise, rng),
         )
+        r["shortcut"] = errors(short.T_base_eth, cell.T_base_eth)
+        held_flanges = noisy_flanges(held.T_base_robot, rep, rng)
+        held_boards = noisy_board_poses(found["held"], sim.eth, noise, rng)
+        for m in methods:
+            T = eye_to_hand(held_flanges, held_boards, m).T_base_eth
+            r["classic"][m] = errors(T, cell.T_base_eth)
+        out[noise] = r
     return out

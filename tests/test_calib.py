@@ -281,7 +281,7 @@ def test_the_calib_commands_write_results_and_update_a_cell_with_a_backup(tmp_pa
 
 
 def test_a_simulated_eye_in_hand_calibration_recovers_the_cells_camera():
-    from calib.sim import CalibrationSim, noisy_board_poses, noisy_flanges
+    from calib.sim import CalibrationSim, detect_all, noisy_board_poses, noisy_flanges
     from mixline.cell import Cell
 
     cell = Cell.load()
@@ -290,7 +290,7 @@ def test_a_simulated_eye_in_hand_calibration_recovers_the_cells_camera():
     for T_base_robot in views.T_base_robot:
         assert cell.robot.ik(T_base_robot).reachable
     rng = np.random.default_rng(0)
-    boards = noisy_board_poses(views, sim.eih, sim.board, 0.05, rng)
+    boards = noisy_board_poses(detect_all(views, sim.board), sim.eih, 0.05, rng)
     for found, truth in zip(boards, views.T_cam_board, strict=True):
         d_mm, a_rad = se3.pose_difference(found, truth)
         assert d_mm < 1.0 and np.degrees(a_rad) < 0.1

@@ -19,7 +19,10 @@ W, H, M = 560, 380, 60  # panel size and margin, px
 COLOURS = [(200, 80, 30), (30, 120, 230), (40, 160, 40), (160, 40, 160)]
 
 
-def _panel(title: str, epochs: np.ndarray, series: dict, log: bool, lo=None, hi=None):
+def line_panel(
+    title: str, epochs: np.ndarray, series: dict, log: bool, lo=None, hi=None, xlabel="epoch"
+) -> np.ndarray:
+    """One panel (H, W, 3): each series (name -> values at ``epochs``) a line."""
     img = np.full((H, W, 3), 255, np.uint8)
     values = np.concatenate([v[np.isfinite(v)] for v in series.values()] or [np.zeros(1)])
     if log:
@@ -48,7 +51,7 @@ def _panel(title: str, epochs: np.ndarray, series: dict, log: bool, lo=None, hi=
         cv2.line(img, (x0, y), (x1, y), (225, 225, 225), 1)
         cv2.putText(img, text, (4, y + 4), 0, 0.4, (0, 0, 0), 1, cv2.LINE_AA)
     cv2.putText(img, title, (x0, 25), 0, 0.6, (0, 0, 0), 1, cv2.LINE_AA)
-    cv2.putText(img, "epoch", (W // 2 - 20, H - 15), 0, 0.45, (0, 0, 0), 1, cv2.LINE_AA)
+    cv2.putText(img, xlabel, (W // 2 - 20, H - 15), 0, 0.45, (0, 0, 0), 1, cv2.LINE_AA)
     cv2.putText(img, f"{emax:g}", (x1 - 20, y0 + 18), 0, 0.4, (0, 0, 0), 1, cv2.LINE_AA)
     for i, (name, v) in enumerate(series.items()):
         colour = COLOURS[i % len(COLOURS)]
@@ -73,8 +76,10 @@ def plot_curves(csv_path: Path | str, png_path: Path | str) -> None:
         )
 
     epochs = col("epoch")
-    left = _panel("loss", epochs, {"train": col("train_loss"), "val": col("val_loss")}, log=True)
-    right = _panel(
+    left = line_panel(
+        "loss", epochs, {"train": col("train_loss"), "val": col("val_loss")}, log=True
+    )
+    right = line_panel(
         "validation accuracy",
         epochs,
         {"PCKm(0.01)": col("pckm_0.01"), "AP(0.01)": col("ap_0.01"), "AP(0.02)": col("ap_0.02")},
