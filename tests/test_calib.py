@@ -1,5 +1,6 @@
 """Calibration: board specs and detection, pose files, eye-in-hand (calib/)."""
 
+import os
 from pathlib import Path
 
 import cv2
@@ -11,7 +12,13 @@ from calib.handeye import HandEyeError, board_pose, check_stations, eye_in_hand
 from calib.poses import PoseFileError, read_intrinsics, read_poses
 from mixline import se3
 
-VISP = Path(__file__).resolve().parents[2] / "shared" / "data" / "visp_eye_in_hand"
+#: The shared test data (../shared/data beside the repository; MIXLINE_SHARED_DATA
+#: names it elsewhere, a clone in another folder for instance).
+SHARED = Path(
+    os.environ.get("MIXLINE_SHARED_DATA", Path(__file__).resolve().parents[2] / "shared" / "data")
+)
+VISP = SHARED / "visp_eye_in_hand"
+NEEDS_VISP = pytest.mark.skipif(not VISP.is_dir(), reason=f"needs {VISP}")
 K = np.array([[600.0, 0.0, 320.0], [0.0, 600.0, 240.0], [0.0, 0.0, 1.0]])
 
 
@@ -107,6 +114,7 @@ def test_pose_files_in_mm_or_m_as_matrices_or_vectors(tmp_path):
         read_poses(tmp_path / "none_*.yaml")
 
 
+@NEEDS_VISP
 def test_visp_poses_and_camera_are_read_as_they_are():
     poses, numbers = read_poses(VISP / "franka_pose_rPe_*.yaml")
     assert numbers == list(range(1, 9))
@@ -160,7 +168,7 @@ def test_degenerate_stations_are_refused():
         eye_in_hand(flanges, boards[:7])
 
 
-@pytest.mark.skipif(not VISP.is_dir(), reason="needs ../shared/data/visp_eye_in_hand")
+@NEEDS_VISP
 def test_visp_eye_in_hand_matches_the_published_result():
     """ViSP's Franka data (its README): Park within 1 mm and 0.1 deg of the published
     eMc, Tsai within 3 mm and 0.5 deg."""
@@ -232,7 +240,7 @@ def test_intrinsics_from_rendered_views_recover_the_camera_and_set_aside_a_bad_v
         calibrate_intrinsics(detections[:2], names[:2], (640, 480))
 
 
-@pytest.mark.skipif(not VISP.is_dir(), reason="needs ../shared/data/visp_eye_in_hand")
+@NEEDS_VISP
 def test_the_calib_commands_write_results_and_update_a_cell_with_a_backup(tmp_path, capsys):
     import shutil
 
