@@ -30,7 +30,7 @@ from calib.handeye import (
 )
 from calib.intrinsics import CalibrationError, calibrate_intrinsics, coverage_image
 from calib.poses import PoseFileError, read_intrinsics, read_poses, station_number
-from mixline.fileio import atomic_write_bytes, atomic_write_text
+from mixline.fileio import atomic_write_bytes, atomic_write_text, read_image
 from mixline.yamlio import ConfigError
 
 
@@ -46,15 +46,6 @@ def _images(pattern: str) -> list[Path]:
         return sorted(paths, key=station_number)
     except PoseFileError:
         return sorted(paths)
-
-
-def _read(path: Path) -> np.ndarray:
-    if path.stat().st_size == 0:
-        raise CalibError(f"{path}: the file is empty")
-    image = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
-    if image is None:
-        raise CalibError(f"{path}: not an image OpenCV can read")
-    return image
 
 
 def _board(spec: str, for_poses: bool) -> Board:
@@ -73,7 +64,7 @@ def _board(spec: str, for_poses: bool) -> Board:
 def _detect_all(paths: list[Path], board: Board) -> tuple[list[Detection | None], tuple[int, int]]:
     found, size = [], None
     for p in paths:
-        image = _read(p)
+        image = read_image(p, grey=True)
         h, w = image.shape
         if size is not None and size != (w, h):
             raise CalibError(f"{p}: {w} x {h}, the others {size[0]} x {size[1]}")

@@ -31,6 +31,7 @@ import numpy as np
 from mixline import se3
 from mixline.cell import Cell, T_belt_object_on_belt, product_targets
 from mixline.config import CONFIG_DIR, Catalogue, load_catalogue
+from mixline.fileio import read_image
 from mixline.identify import check_distinguishable, identify
 from mixline.yamlio import ConfigError
 
@@ -579,18 +580,6 @@ def _image_paths(paths: list[Path]) -> list[Path]:
         else:
             raise UsageError(f"--image: no file or folder {p}")
     return out
-
-
-def read_image(path: Path) -> np.ndarray:
-    """An image file as OpenCV reads it (grey, BGR or BGRA; 8 or 16 bit)."""
-    import cv2
-
-    if path.stat().st_size == 0:
-        raise UsageError(f"{path}: the file is empty")
-    image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
-    if image is None:
-        raise UsageError(f"{path}: not an image OpenCV can read")
-    return image
 
 
 def cmd_locate(args: argparse.Namespace, cell: Cell, catalogue: Catalogue) -> list[dict]:

@@ -30,3 +30,21 @@ def atomic_write_json(path: Path | str, obj: object, indent: int | None = None) 
     separators = (",", ":") if indent is None else None
     text = json.dumps(obj, separators=separators, indent=indent, allow_nan=False)
     atomic_write_text(path, text + "\n")
+
+
+class ImageFileError(ValueError):
+    """An image file that cannot be read (empty, or not an image); names the file."""
+
+
+def read_image(path: Path | str, grey: bool = False):
+    """An image file as OpenCV reads it: grey, BGR or BGRA, 8 or 16 bit as stored, or
+    (``grey``) 8-bit grey. ImageFileError for an empty file or a non-image."""
+    import cv2
+
+    path = Path(path)
+    if path.stat().st_size == 0:
+        raise ImageFileError(f"{path}: the file is empty")
+    image = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE if grey else cv2.IMREAD_UNCHANGED)
+    if image is None:
+        raise ImageFileError(f"{path}: not an image OpenCV can read")
+    return image
