@@ -108,10 +108,26 @@ def _matrix_yaml(T: np.ndarray) -> list[list[float]]:
     return [[round(float(x), 9) for x in row] for row in T]
 
 
-def _views_found(paths, detections) -> tuple[list[int], list[str]]:
-    used = [i for i, d in enumerate(detections) if d is not None]
-    missing = [str(paths[i]) for i, d in enumerate(detections) if d is None]
-    return used, missing
+def _station_boards(args) -> tuple[Board, list[np.ndarray], list[np.ndarray], list[str]]:
+    """The stations of a hand-eye calibration where the board was found: (the board,
+    their flange poses, the board's pose in the camera at each, the images where the
+    board was not found)."""
+    board = _board(args.board, for_poses=True)
+    images, poses = _stations(_images(args.images), args.poses)
+    K, dist = _intrinsics(args.intrinsics)
+    detections, _ = _detect_all(images, board)
+    found = [i for i, d in enumerate(detections) if d is not None]
+    missing = [str(images[i]) for i, d in enumerate(detections) if d is None]
+    boards = [board_pose(detections[i], K, dist) for i in found]
+    return board, [poses[i] for i in found], boards, missing
+
+
+def _write(args, out: dict, changes: dict) -> dict:
+    """The result as YAML in --out, and into --update-cell's config if given."""
+    atomic_write_text(args.out, yaml.safe_dump(out, sort_keys=False, default_flow_style=None))
+    if args.update_cell:
+        _update_cell(args.update_cell, changes)
+    return out
 
 
 def cmd_intrinsics(args) -> dict:
@@ -122,40 +138,26 @@ def cmd_intrinsics(args) -> dict:
         cal = calibrate_intrinsics(detections, [str(p) for p in paths], size)
     except CalibrationError as exc:
         raise CalibError(str(exc)) from None
-    out = {"board": board.spec, **cal.to_json()}
-    atomic_write_text(args.out, yaml.safe_dump(out, sort_keys=False, default_flow_style=None))
     if args.coverage:
         _, buf = cv2.imencode(".png", coverage_image(detections, size))
         atomic_write_bytes(args.coverage, buf.tobytes())
-    if args.update_cell:
-        change = {"K": cal.K, "dist": cal.dist, "image_size": size}
-        _update_cell(args.update_cell, {("cameras", args.camera): change})
-    return out
-
-
-def _board_poses(paths, detections, K, dist):
-    return [board_pose(d, K, dist) for d in detections if d is not None]
+    change = {"K": cal.K, "dist": cal.dist, "image_size": size}
+    return _write(args, {"board": board.spec, **cal.to_json()}, {("cameras", args.camera): change})
 
 
 def cmd_eye_in_hand(args) -> dict:
-    board = _board(args.board, for_poses=True)
-    images, poses = _stations(_images(args.images), args.poses)
-    K, dist = _intrinsics(args.intrinsics)
-    detections, _ = _detect_all(images, board)
-    used, missing = _views_found(images, detections)
-    flanges = [poses[i] for i in used]
-    boards = _board_poses(images, detections, K, dist)
+    board, flanges, boards, missing = _station_boards(args)
     methods = list(METHODS) if args.method == "all" else [args.method]
     try:
         results = [eye_in_hand(flanges, boards, m) for m in methods]
     except HandEyeError as exc:
-        raise CalibError(f"{exc} ({len(used)} stations with the board found)") from None
+        raise CalibError(f"{exc} ({len(flanges)} stations with the board found)") from None
     best = results[0] if len(results) == 1 else next(r for r in results if r.method == "park")
     out = {
         "T_robot_eih": {"matrix": _matrix_yaml(best.T_robot_eih)},
         "method": best.method,
         "board": board.spec,
-        "stations": len(used),
+        "stations": len(flanges),
         "board_not_found": missing,
         "methods": {
             r.method: {
@@ -166,37 +168,25 @@ def cmd_eye_in_hand(args) -> dict:
             for r in results
         },
     }
-    atomic_write_text(args.out, yaml.safe_dump(out, sort_keys=False, default_flow_style=None))
-    if args.update_cell:
-        _update_cell(args.update_cell, {("T_robot_eih",): best.T_robot_eih})
-    return out
+    return _write(args, out, {("T_robot_eih",): best.T_robot_eih})
 
 
 def cmd_eye_to_hand(args) -> dict:
-    board = _board(args.board, for_poses=True)
-    images, poses = _stations(_images(args.images), args.poses)
-    K, dist = _intrinsics(args.intrinsics)
-    detections, _ = _detect_all(images, board)
-    used, missing = _views_found(images, detections)
+    board, flanges, boards, missing = _station_boards(args)
     try:
-        r = eye_to_hand(
-            [poses[i] for i in used], _board_poses(images, detections, K, dist), args.method
-        )
+        r = eye_to_hand(flanges, boards, args.method)
     except HandEyeError as exc:
-        raise CalibError(f"{exc} ({len(used)} stations with the board found)") from None
+        raise CalibError(f"{exc} ({len(flanges)} stations with the board found)") from None
     out = {
         "T_base_eth": {"matrix": _matrix_yaml(r.T_base_eth)},
         "method": r.method,
         "board": board.spec,
-        "stations": len(used),
+        "stations": len(flanges),
         "board_not_found": missing,
         "residual_deg": r.residual_deg,
         "residual_mm": r.residual_mm,
     }
-    atomic_write_text(args.out, yaml.safe_dump(out, sort_keys=False, default_flow_style=None))
-    if args.update_cell:
-        _update_cell(args.update_cell, {("T_base_eth",): r.T_base_eth})
-    return out
+    return _write(args, out, {("T_base_eth",): r.T_base_eth})
 
 
 def cmd_eye_to_hand_from_eih(args, T_robot_eih: np.ndarray) -> dict:
@@ -233,10 +223,7 @@ def cmd_eye_to_hand_from_eih(args, T_robot_eih: np.ndarray) -> dict:
         "residual_deg": r.residual_deg,
         "residual_mm": r.residual_mm,
     }
-    atomic_write_text(args.out, yaml.safe_dump(out, sort_keys=False, default_flow_style=None))
-    if args.update_cell:
-        _update_cell(args.update_cell, {("T_base_eth",): r.T_base_eth})
-    return out
+    return _write(args, out, {("T_base_eth",): r.T_base_eth})
 
 
 def _block(key: str, T: np.ndarray, indent: str = "") -> str:

@@ -379,7 +379,10 @@ def _add_calib(sub) -> None:
         "calib", help="camera intrinsics and hand-eye calibration"
     ).add_subparsers(dest="calib_command", required=True, metavar="COMMAND")
 
-    def common(p, poses: bool = True, intrinsics: bool = True) -> None:
+    def common(p, images: str | None, poses: bool = True, intrinsics: bool = True) -> None:
+        """The arguments the calib commands share; images: --images' help, if it has it."""
+        if images:
+            p.add_argument("--images", required=True, metavar="GLOB", help=images)
         p.add_argument("--board", required=True, metavar="SPEC", help=BOARD_HELP)
         if poses:
             p.add_argument(
@@ -404,8 +407,7 @@ def _add_calib(sub) -> None:
         )
 
     intr = calib.add_parser("intrinsics", help="board images -> K, distortion, per-view errors")
-    intr.add_argument("--images", required=True, metavar="GLOB", help="board images")
-    common(intr, poses=False, intrinsics=False)
+    common(intr, "board images", poses=False, intrinsics=False)
     intr.add_argument(
         "--coverage", type=Path, metavar="PNG", help="a picture of the corners' coverage"
     )
@@ -418,10 +420,7 @@ def _add_calib(sub) -> None:
     eih = calib.add_parser(
         "eye-in-hand", help="the gripper camera's pose on the flange, T_robot_eih"
     )
-    eih.add_argument(
-        "--images", required=True, metavar="GLOB", help="the gripper camera's board images"
-    )
-    common(eih)
+    common(eih, "the gripper camera's board images")
     eih.add_argument(
         "--method",
         choices=[*METHOD_NAMES, "all"],
@@ -431,10 +430,7 @@ def _add_calib(sub) -> None:
     eth = calib.add_parser(
         "eye-to-hand", help="the fixed camera, classic: the board on the flange, T_base_eth"
     )
-    eth.add_argument(
-        "--images", required=True, metavar="GLOB", help="the fixed camera's board images"
-    )
-    common(eth)
+    common(eth, "the fixed camera's board images")
     eth.add_argument(
         "--method", choices=METHOD_NAMES, default="park", help="calibrateHandEye's method"
     )
@@ -456,7 +452,7 @@ def _add_calib(sub) -> None:
         metavar="FILE",
         help="T_robot_eih (eye-in-hand's output; default: the cell's)",
     )
-    common(short, intrinsics=False)
+    common(short, None, intrinsics=False)
 
 
 METHOD_NAMES = ["tsai", "park", "horaud", "andreff", "daniilidis"]

@@ -368,3 +368,10 @@ def test_both_eye_to_hand_commands_on_simulated_views(tmp_path, capsys):
     d_mm, a_rad = se3.pose_difference(classic, cell.T_base_eth)
     assert d_mm < 2.0 and np.degrees(a_rad) < 0.1
     capsys.readouterr()
+
+
+def test_the_cli_offers_calibrate_hand_eyes_methods():
+    from calib.handeye import METHODS
+    from mixline.cli import METHOD_NAMES  # listed there so that parsing needs no OpenCV
+
+    assert METHOD_NAMES == list(METHODS)
