@@ -149,6 +149,20 @@ class CalibrationSim:
             return False
         return bool(np.all(lens.camera.in_image(lens.camera.project(xyz), margin_px=margin)))
 
+    def _keep(self, out: Views, lens: Lens, T_base_robot: np.ndarray, T_cam_board) -> None:
+        """Add the station to out if the arm reaches it and the camera sees the whole
+        board, with the image the camera takes there."""
+        if self._in_view(lens, T_cam_board) and self.cell.robot.ik(T_base_robot).reachable:
+            out.T_base_robot.append(T_base_robot)
+            out.T_cam_board.append(T_cam_board)
+            out.images.append(render(lens, self.texture, self.A, T_cam_board))
+
+    @staticmethod
+    def _enough(out: Views, n: int) -> Views:
+        if len(out.T_base_robot) < n:
+            raise RuntimeError(f"found only {len(out.T_base_robot)} reachable stations of {n}")
+        return out
+
     def eye_in_hand_views(self, n: int, T_base_board=None, centre=None) -> Views:
         """n reachable stations of the inspection camera over the board (the sim's own,
         or the one at T_base_board with that centre)."""
@@ -167,17 +181,8 @@ class CalibrationSim:
             T_base_cam = _look_at(centre + d * direction, centre, roll)
             T_base_robot = se3.compose(T_base_cam, se3.invert(cell.T_robot_eih))
             T_cam_board = se3.compose(se3.invert(T_base_cam), T_base_board)
-            if (
-                not self._in_view(self.eih, T_cam_board)
-                or not cell.robot.ik(T_base_robot).reachable
-            ):
-                continue
-            out.T_base_robot.append(T_base_robot)
-            out.T_cam_board.append(T_cam_board)
-            out.images.append(render(self.eih, self.texture, self.A, T_cam_board))
-        if len(out.T_base_robot) < n:
-            raise RuntimeError(f"found only {len(out.T_base_robot)} reachable stations of {n}")
-        return out
+            self._keep(out, self.eih, T_base_robot, T_cam_board)
+        return self._enough(out, n)
 
     def shared_views(self, n: int) -> tuple[Views, Views]:
         """n views both cameras share (the shortcut's): each time the board is put
@@ -223,17 +228,8 @@ class CalibrationSim:
             T_base_board = se3.make_T(R, spot)
             T_base_robot = se3.compose(T_base_board, se3.invert(T_robot_board))
             T_cam_board = se3.compose(se3.invert(cell.T_base_eth), T_base_board)
-            if (
-                not self._in_view(self.eth, T_cam_board)
-                or not cell.robot.ik(T_base_robot).reachable
-            ):
-                continue
-            out.T_base_robot.append(T_base_robot)
-            out.T_cam_board.append(T_cam_board)
-            out.images.append(render(self.eth, self.texture, self.A, T_cam_board))
-        if len(out.T_base_robot) < n:
-            raise RuntimeError(f"found only {len(out.T_base_robot)} reachable stations of {n}")
-        return out
+            self._keep(out, self.eth, T_base_robot, T_cam_board)
+        return self._enough(out, n)
 
 
 def detect_all(views: Views, board: Board) -> list[Detection]:
