@@ -130,8 +130,9 @@ def image_camera(camera: Camera, width_px: int, height_px: int) -> Camera:
 
 @dataclass
 class Found:
-    """What the network found in one image: uv_px (4, 2) the corners in the image's
-    (distorted) pixels, NaN where not found; score (4,); the camera at the image's size;
+    """What the network found in one image: uv_px (4, 2) each heatmap's top peak in the
+    image's (distorted) pixels, a corner where its score (4,) beats the threshold; the
+    camera at the image's size;
     r, the resize factor to the working resolution; timing_ms per stage; grey (H, W)
     float32, the image itself (the outline is fitted in it)."""
 
