@@ -153,21 +153,40 @@ class Detection:
     xyz_mm: np.ndarray
 
 
+def _chessboard_sb(grey: np.ndarray, pattern: tuple[int, int]) -> tuple[bool, np.ndarray]:
+    """findChessboardCornersSB's accurate mode, on the board's surroundings (two
+    squares' margin) where a quick pass on the half-size image finds the board."""
+    accurate = cv2.CALIB_CB_ACCURACY
+    h, w = grey.shape
+    small = cv2.resize(grey, (w // 2, h // 2), interpolation=cv2.INTER_AREA)
+    ok, rough = cv2.findChessboardCornersSB(small, pattern, flags=0)
+    if ok:
+        uv = (rough.reshape(-1, 2) + 0.5) * 2.0 - 0.5  # half-size pixel -> full-size pixel
+        margin = 2.0 * np.ptp(uv, axis=0).max() / (max(pattern) - 1)
+        x0, y0 = np.maximum(np.floor(uv.min(axis=0) - margin), 0).astype(int)
+        x1, y1 = np.minimum(np.ceil(uv.max(axis=0) + margin), [w, h]).astype(int)
+        ok, corners = cv2.findChessboardCornersSB(grey[y0:y1, x0:x1], pattern, flags=accurate)
+        if ok:
+            return True, corners + np.array([x0, y0], np.float32)
+    return cv2.findChessboardCornersSB(grey, pattern, flags=cv2.CALIB_CB_EXHAUSTIVE | accurate)
+
+
 def detect(image: np.ndarray, board: Board) -> Detection | None:
     """The board's points in ``image`` (grey or BGR, 8 bit), or None where it is not
     found whole (a chessboard or grid) or with fewer than 6 corners (ChArUco).
 
     Chessboards: OpenCV's sector-based detector (findChessboardCornersSB, accurate to
     a few hundredths of a pixel without a refinement step), the classic detector with
-    cornerSubPix where that fails (strong blur or a board at the image's border)."""
+    cornerSubPix where that fails (strong blur or a board at the image's border). The
+    sector detector's accurate mode costs seconds on a 5 MP image, so it runs on the
+    board's surroundings only, found first in a half-size image (a far board: ten
+    times faster); on the whole image where that finds nothing."""
     grey = image if image.ndim == 2 else cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
     if grey.dtype != np.uint8:
         raise ValueError(f"board images must be 8 bit, got {grey.dtype}")
     pattern = (board.cols, board.rows)
     if board.kind == "chessboard":
-        ok, corners = cv2.findChessboardCornersSB(
-            grey, pattern, flags=cv2.CALIB_CB_EXHAUSTIVE | cv2.CALIB_CB_ACCURACY
-        )
+        ok, corners = _chessboard_sb(grey, pattern)
         if not ok:
             flags = cv2.CALIB_CB_ADAPTIVE_THRESH | cv2.CALIB_CB_NORMALIZE_IMAGE
             ok, corners = cv2.findChessboardCorners(grey, pattern, flags=flags)

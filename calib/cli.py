@@ -211,7 +211,9 @@ def cmd_eye_to_hand_from_eih(args, T_robot_eih: np.ndarray) -> dict:
             [poses[i] for i in both],
             T_robot_eih,
             [board_pose(eih_found[i], K_eih, dist_eih) for i in both],
-            [board_pose(eth_found[i], K_eth, dist_eth) for i in both],
+            [eth_found[i] for i in both],
+            K_eth,
+            dist_eth,
         )
     except HandEyeError as exc:
         raise CalibError(str(exc)) from None
@@ -222,6 +224,7 @@ def cmd_eye_to_hand_from_eih(args, T_robot_eih: np.ndarray) -> dict:
         "views": len(both),
         "residual_deg": r.residual_deg,
         "residual_mm": r.residual_mm,
+        "reprojection_rms_px": r.reprojection_rms_px,
     }
     return _write(args, out, {("T_base_eth",): r.T_base_eth})
 

@@ -149,29 +149,64 @@ class EyeToHandResult:
     T_base_eth: np.ndarray
     residual_deg: dict[str, float]
     residual_mm: dict[str, float]
+    reprojection_rms_px: float | None = None  # the shortcut's joint PnP
 
 
 def eye_to_hand_from_eih(
     T_base_robot: list[np.ndarray],
     T_robot_eih: np.ndarray,
     T_eih_board: list[np.ndarray],
-    T_eth_board: list[np.ndarray],
+    eth_found: list[Detection],
+    K_eth: np.ndarray,
+    dist_eth: np.ndarray,
 ) -> EyeToHandResult:
     """The paper's shortcut (eq. 5): the board where both cameras see it, the robot at
-    G: T_base_eth = G @ T_robot_eih @ T_eih_board @ inv(T_eth_board), from one view or
-    the mean of several (lists of equal length)."""
-    n = {len(T_base_robot), len(T_eih_board), len(T_eth_board)}
+    G. Each view puts the board in the base through the gripper camera,
+    T_base_board = G @ T_robot_eih @ T_eih_board, so the guidance camera's detected
+    corners eth_found (uv_px, with the board's xyz_mm) become 2-D/3-D pairs in the
+    base. One PnP over the pairs of all views gives T_eth_base: with one view it is
+    eq. 5 (G @ T_robot_eih @ T_eih_board @ inv(T_eth_board)); with several, spread
+    over the belt, the guidance camera's tilt is fixed by the whole spread instead of
+    by each small board, which from the guidance camera's height a mean of per-view
+    poses carries into the camera's position. Lists of equal length, one item per
+    view; K_eth (3, 3) and dist_eth the guidance camera's intrinsics.
+
+    The residual: how eq. 5 from each view alone spreads about the result ({"mean",
+    "max"} deg and mm), and the guidance camera's reprojection RMS in px."""
+    n = {len(T_base_robot), len(T_eih_board), len(eth_found)}
     if len(n) != 1 or 0 in n:
         raise HandEyeError(
-            f"each view needs a robot pose and both cameras' board poses: got "
-            f"{len(T_base_robot)}, {len(T_eih_board)} and {len(T_eth_board)}"
+            f"each view needs a robot pose and both cameras' boards: got "
+            f"{len(T_base_robot)} robot poses, {len(T_eih_board)} gripper-camera and "
+            f"{len(eth_found)} guidance-camera boards"
         )
-    each = [
-        se3.compose(G, T_robot_eih, C, se3.invert(E))
-        for G, C, E in zip(T_base_robot, T_eih_board, T_eth_board, strict=True)
-    ]
-    T = mean_pose(each)
-    return EyeToHandResult("eih-shortcut", T, *_spread(each, T))
+    K, dist = np.asarray(K_eth, float), np.asarray(dist_eth, float)
+    xyz_base, uv = [], []
+    each = []
+    for G, C, found in zip(T_base_robot, T_eih_board, eth_found, strict=True):
+        T_base_board = se3.compose(G, T_robot_eih, C)
+        xyz_base.append(se3.transform_points(T_base_board, found.xyz_mm))
+        uv.append(found.uv_px)
+        each.append(se3.compose(T_base_board, se3.invert(board_pose(found, K, dist))))
+    start = se3.invert(mean_pose(each))
+    xyz, uv = np.concatenate(xyz_base), np.concatenate(uv)
+    ok, rvec, tvec = cv2.solvePnP(
+        xyz,
+        uv,
+        K,
+        dist,
+        rvec=cv2.Rodrigues(start[:3, :3])[0],
+        tvec=start[:3, 3].reshape(3, 1).copy(),
+        useExtrinsicGuess=True,
+        flags=cv2.SOLVEPNP_ITERATIVE,
+    )
+    if not ok:
+        raise HandEyeError("PnP found no guidance-camera pose")
+    T = se3.invert(se3.make_T(cv2.Rodrigues(rvec)[0], tvec.ravel()))
+    projected, _ = cv2.projectPoints(xyz, rvec, tvec, K, dist)
+    rms = float(np.sqrt(np.mean(np.sum((projected.reshape(-1, 2) - uv) ** 2, axis=1))))
+    deg, mm = _spread(each, T)
+    return EyeToHandResult("eih-shortcut", T, deg, mm, rms)
 
 
 def eye_to_hand(

@@ -186,14 +186,15 @@ class CalibrationSim:
 
     def shared_views(self, n: int) -> tuple[Views, Views]:
         """n views both cameras share (the shortcut's): each time the board is put
-        somewhere else on the belt (within 300 mm of its origin, any yaw), the guidance
+        somewhere else on the belt (anywhere in its usable area, any yaw), the guidance
         camera sees it whole, and one reachable station of the inspection camera looks
         at it. (eye-in-hand views, guidance views), the flange poses in the first."""
         eih, eth = Views([], [], []), Views([], [], [])
         for _ in range(50 * n):
             if len(eih.T_base_robot) == n:
                 break
-            xy = self.rng.uniform(-300, 300, 2)
+            area = self.cell.usable_area_mm
+            xy = self.rng.uniform(area[:, 0], area[:, 1])
             T_base_board, centre = self.board_on_belt(xy, self.rng.uniform(-np.pi, np.pi))
             T_eth_board = se3.compose(se3.invert(self.cell.T_base_eth), T_base_board)
             if not self._in_view(self.eth, T_eth_board):
@@ -240,15 +241,20 @@ def detect_all(views: Views, board: Board) -> list[Detection]:
     return found
 
 
+def noisy(detections: list[Detection], corner_px: float, rng) -> list[Detection]:
+    """Each detection's corners moved by N(0, corner_px)."""
+    return [
+        Detection(d.uv_px + rng.normal(0, corner_px, d.uv_px.shape), d.xyz_mm) for d in detections
+    ]
+
+
 def noisy_board_poses(
     detections: list[Detection], lens: Lens, corner_px: float, rng
 ) -> list[np.ndarray]:
     """Each detection's corners moved by N(0, corner_px), then PnP: T_cam_board each."""
-    poses = []
-    for found in detections:
-        noisy = Detection(found.uv_px + rng.normal(0, corner_px, found.uv_px.shape), found.xyz_mm)
-        poses.append(board_pose(noisy, lens.camera.K, lens.camera.dist))
-    return poses
+    return [
+        board_pose(d, lens.camera.K, lens.camera.dist) for d in noisy(detections, corner_px, rng)
+    ]
 
 
 def noisy_flanges(T_base_robot: list[np.ndarray], repeatability_mm: float, rng) -> list[np.ndarray]:
@@ -294,7 +300,9 @@ def one_trial(sim: CalibrationSim, n: int, noises_px: list[float], methods: list
             noisy_flanges(shared_eih.T_base_robot, rep, rng),
             park,
             noisy_board_poses(found["shared_eih"], sim.eih, noise, rng),
-            noisy_board_poses(found["shared_eth"], sim.eth, noise, rng),
+            noisy(found["shared_eth"], noise, rng),
+            sim.eth.camera.K,
+            sim.eth.camera.dist,
         )
         r["shortcut"] = errors(short.T_base_eth, cell.T_base_eth)
         held_flanges = noisy_flanges(held.T_base_robot, rep, rng)

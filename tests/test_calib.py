@@ -190,16 +190,43 @@ def test_visp_eye_in_hand_matches_the_published_result():
         assert 0.2 < r.residual_deg["mean"] < 1.0 and 2.0 < r.residual_mm["mean"] < 10.0
 
 
+GUIDANCE_K = np.array([[2400.0, 0.0, 1296.0], [0.0, 2400.0, 972.0], [0.0, 0.0, 1.0]])
+
+
+def _shared_views(T_base_eth, T_robot_eih, places_mm, rng=None, noise_px=0.0):
+    """Boards face up on the plane z = 0 at places_mm (x, y), each seen by the gripper
+    camera from 500 mm above and by the guidance camera: (flanges, T_eih_board,
+    guidance detections), the guidance corners moved by N(0, noise_px)."""
+    from calib.boards import Detection
+
+    xyz = parse_board("chessboard:9x6:30mm").object_points()
+    flanges, boards, found = [], [], []
+    for k, (x, y) in enumerate(places_mm):
+        T_base_board = se3.make_T(se3.Rz(0.4 * k) @ se3.Rx(np.pi), [x, y, 0.0])
+        G = se3.make_T(se3.Ry(0.1 * k) @ se3.Rx(np.pi), [x + 20.0, y - 10.0, 500.0])
+        flanges.append(G)
+        boards.append(se3.compose(se3.invert(T_robot_eih), se3.invert(G), T_base_board))
+        T_eth_board = se3.compose(se3.invert(T_base_eth), T_base_board)
+        uv, _ = cv2.projectPoints(
+            se3.transform_points(T_eth_board, xyz), np.zeros(3), np.zeros(3), GUIDANCE_K, None
+        )
+        uv = uv.reshape(-1, 2)
+        if noise_px:
+            uv = uv + rng.normal(0, noise_px, uv.shape)
+        found.append(Detection(uv, xyz))
+    return flanges, boards, found
+
+
 def test_the_papers_shortcut_and_the_classic_eye_to_hand_agree_on_exact_views():
     from calib.handeye import eye_to_hand, eye_to_hand_from_eih
 
-    flanges, eih_boards, T_robot_eih = _stations()
+    flanges, _, T_robot_eih = _stations()
     T_base_eth = se3.make_T(se3.Rx(np.pi) @ se3.Rz(0.03), [700.0, -90.0, 1640.0])
-    T_base_board = se3.compose(flanges[0], T_robot_eih, eih_boards[0])
-    eth_board = se3.compose(se3.invert(T_base_eth), T_base_board)
-    one = eye_to_hand_from_eih(flanges[:1], T_robot_eih, eih_boards[:1], [eth_board])
+    G, C, found = _shared_views(T_base_eth, T_robot_eih, [(650.0, -40.0)])
+    one = eye_to_hand_from_eih(G, T_robot_eih, C, found, GUIDANCE_K, np.zeros(5))
     d_mm, a_rad = se3.pose_difference(one.T_base_eth, T_base_eth)
-    assert d_mm < 1e-6 and a_rad < 1e-9 and one.residual_mm["max"] == 0.0
+    assert d_mm < 1e-6 and a_rad < 1e-9 and one.residual_mm["max"] < 1e-6
+    assert one.reprojection_rms_px < 1e-6
     # The classic way: the board on the flange, the fixed camera sees it at each station.
     T_robot_board = se3.make_T(se3.Ry(0.2), [0.0, 30.0, 120.0])
     seen = [se3.compose(se3.invert(T_base_eth), G, T_robot_board) for G in flanges]
@@ -207,7 +234,29 @@ def test_the_papers_shortcut_and_the_classic_eye_to_hand_agree_on_exact_views():
     d_mm, a_rad = se3.pose_difference(classic.T_base_eth, T_base_eth)
     assert d_mm < 1e-4 and a_rad < 1e-6 and classic.residual_mm["max"] < 1e-4
     with pytest.raises(HandEyeError, match="each view needs"):
-        eye_to_hand_from_eih(flanges[:2], T_robot_eih, eih_boards[:2], [eth_board])
+        eye_to_hand_from_eih(G * 2, T_robot_eih, C, found, GUIDANCE_K, np.zeros(5))
+
+
+def test_the_shortcut_fits_all_views_at_once_not_their_mean():
+    """Boards spread over the belt fix the guidance camera's tilt better than each
+    board alone: with noisy guidance corners the joint fit lands closer than the mean
+    of the per-view eq. 5 poses (the shortcut's spread)."""
+    from calib.handeye import eye_to_hand_from_eih, mean_pose
+
+    _, _, T_robot_eih = _stations()
+    T_base_eth = se3.make_T(se3.Rx(np.pi) @ se3.Rz(0.03), [700.0, -90.0, 1640.0])
+    places = [(400.0, -300.0), (1000.0, -300.0), (400.0, 150.0), (1000.0, 150.0), (700.0, -90.0)]
+    G, C, found = _shared_views(T_base_eth, T_robot_eih, places, np.random.default_rng(5), 0.3)
+    joint = eye_to_hand_from_eih(G, T_robot_eih, C, found, GUIDANCE_K, np.zeros(5))
+    each = [
+        se3.compose(g, T_robot_eih, c, se3.invert(board_pose(f, GUIDANCE_K, np.zeros(5))))
+        for g, c, f in zip(G, C, found, strict=True)
+    ]
+    d_joint, a_joint = se3.pose_difference(joint.T_base_eth, T_base_eth)
+    d_mean, a_mean = se3.pose_difference(mean_pose(each), T_base_eth)
+    assert d_joint < 0.5 * d_mean and a_joint < 0.5 * a_mean, (d_joint, d_mean)
+    # The 2-D noise's RMS is sqrt(2) * 0.3 = 0.42 px, a little less left after the fit.
+    assert 0.35 < joint.reprojection_rms_px < 0.43
 
 
 def test_intrinsics_from_rendered_views_recover_the_camera_and_set_aside_a_bad_view():
