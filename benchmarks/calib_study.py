@@ -8,7 +8,8 @@ calibrations of the cell (calib/sim.py: the cell config is the truth, views rend
 through each camera's lens at ``--scale`` of its resolution, the arm's repeatability on
 every flange pose): the error of T_robot_eih by each of OpenCV's methods, and of
 T_base_eth the paper's shortcut (from as many shared views) against the classic
-eye-to-hand (Park). Median over the trials. Prints a table; --png plots error against
+eye-to-hand (Park). Median over the trials (a trial whose stations a solver refuses
+is left out of it and counted in ``refused``). Prints a table; --png plots error against
 stations, one panel per calibration and unit, one line per method and noise.
 """
 
@@ -43,21 +44,31 @@ def study(stations, noises, trials, scale, seed=0) -> dict:
     for (n, noise), rs in sorted(runs.items()):
         row = {"stations": n, "noise_px": noise}
         for m in METHODS:
-            e = np.median([r["eye_in_hand"][m] for r in rs], axis=0)
-            row[f"eih_{m}"] = e.tolist()
-        row["eth_shortcut"] = np.median([r["shortcut"] for r in rs], axis=0).tolist()
-        row["eth_classic_park"] = np.median([r["classic"]["park"] for r in rs], axis=0).tolist()
+            row[f"eih_{m}"] = _median([r["eye_in_hand"][m] for r in rs])
+        row["eth_shortcut"] = _median([r["shortcut"] for r in rs])
+        row["eth_classic_park"] = _median([r["classic"]["park"] for r in rs])
+        row["refused"] = sum(
+            np.isnan(r["shortcut"][0]) or any(np.isnan(v[0]) for v in r["eye_in_hand"].values())
+            for r in rs
+        )
         table.append(row)
     return {"scale": scale, "trials": trials, "rows": table}
 
 
+def _median(errors: list[tuple[float, float]]) -> list[float]:
+    """The median (mm, deg) over the trials that were not refused (nan if all were)."""
+    e = np.array(errors, float)
+    kept = e[~np.isnan(e[:, 0])]
+    return np.median(kept, axis=0).tolist() if len(kept) else [float("nan")] * 2
+
+
 def print_table(result: dict) -> None:
-    keys = [k for k in result["rows"][0] if k not in ("stations", "noise_px")]
+    keys = [k for k in result["rows"][0] if k not in ("stations", "noise_px", "refused")]
     print("median error, mm / deg, over", result["trials"], "trials")
-    print("stations noise " + " ".join(f"{k:>18}" for k in keys))
+    print("stations noise " + " ".join(f"{k:>18}" for k in keys) + " refused")
     for row in result["rows"]:
         cells = " ".join(f"{row[k][0]:8.3f} /{row[k][1]:7.4f}" for k in keys)
-        print(f"{row['stations']:8d} {row['noise_px']:5.2f} {cells}")
+        print(f"{row['stations']:8d} {row['noise_px']:5.2f} {cells} {row['refused']:7d}")
 
 
 def plot(result: dict, path: Path) -> None:

@@ -25,6 +25,7 @@ import numpy as np
 
 from calib.boards import Board, Detection, detect
 from calib.handeye import (
+    HandEyeError,
     board_pose,
     eye_in_hand,
     eye_to_hand,
@@ -271,11 +272,21 @@ def errors(T: np.ndarray, truth: np.ndarray) -> tuple[float, float]:
     return float(d_mm), float(np.degrees(a_rad))
 
 
+def _solved(solve, truth: np.ndarray) -> tuple[float, float]:
+    """(mm, deg) off the truth of the transform solve() returns, (nan, nan) where the
+    stations cannot determine it (HandEyeError: a study's few stations may not)."""
+    try:
+        return errors(solve(), truth)
+    except HandEyeError:
+        return (float("nan"), float("nan"))
+
+
 def one_trial(sim: CalibrationSim, n: int, noises_px: list[float], methods: list[str], rng) -> dict:
     """Every calibration from n stations (n shared views for the shortcut, which starts
     from Park's T_robot_eih), the views rendered and detected once, then for each corner
     noise: {noise: {"eye_in_hand": {method: (mm, deg)}, "shortcut": (mm, deg),
-    "classic": {method: (mm, deg)}}} against the cell's truth."""
+    "classic": {method: (mm, deg)}}} against the cell's truth, (nan, nan) where the
+    stations were refused."""
     cell = sim.cell
     rep = cell.robot.repeatability_mm
     views = sim.eye_in_hand_views(n)
@@ -293,22 +304,28 @@ def one_trial(sim: CalibrationSim, n: int, noises_px: list[float], methods: list
         boards = noisy_board_poses(found["eih"], sim.eih, noise, rng)
         r: dict = {"eye_in_hand": {}, "classic": {}}
         for m in methods:
-            T = eye_in_hand(flanges, boards, m).T_robot_eih
-            r["eye_in_hand"][m] = errors(T, cell.T_robot_eih)
-        park = eye_in_hand(flanges, boards, "park").T_robot_eih
-        short = eye_to_hand_from_eih(
-            noisy_flanges(shared_eih.T_base_robot, rep, rng),
-            park,
-            noisy_board_poses(found["shared_eih"], sim.eih, noise, rng),
-            noisy(found["shared_eth"], noise, rng),
-            sim.eth.camera.K,
-            sim.eth.camera.dist,
+            r["eye_in_hand"][m] = _solved(
+                lambda m=m: eye_in_hand(flanges, boards, m).T_robot_eih, cell.T_robot_eih
+            )
+        shared_flanges = noisy_flanges(shared_eih.T_base_robot, rep, rng)
+        shared_boards = noisy_board_poses(found["shared_eih"], sim.eih, noise, rng)
+        shared_eth_found = noisy(found["shared_eth"], noise, rng)
+        r["shortcut"] = _solved(
+            lambda: eye_to_hand_from_eih(
+                shared_flanges,
+                eye_in_hand(flanges, boards, "park").T_robot_eih,
+                shared_boards,
+                shared_eth_found,
+                sim.eth.camera.K,
+                sim.eth.camera.dist,
+            ).T_base_eth,
+            cell.T_base_eth,
         )
-        r["shortcut"] = errors(short.T_base_eth, cell.T_base_eth)
         held_flanges = noisy_flanges(held.T_base_robot, rep, rng)
         held_boards = noisy_board_poses(found["held"], sim.eth, noise, rng)
         for m in methods:
-            T = eye_to_hand(held_flanges, held_boards, m).T_base_eth
-            r["classic"][m] = errors(T, cell.T_base_eth)
+            r["classic"][m] = _solved(
+                lambda m=m: eye_to_hand(held_flanges, held_boards, m).T_base_eth, cell.T_base_eth
+            )
         out[noise] = r
     return out
