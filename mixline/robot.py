@@ -7,8 +7,7 @@ with ``theta_i = q_i + theta_offset_i``.
 Inverse kinematics is closed-form for the arm shape of the paper's robot (cell.md): a
 shoulder offset (a1), an elbow offset (a3) and a spherical wrist. It gives all (up to
 8) solutions, keeps those within the joint limits, and returns the one closest to a
-seed; each solution is then polished by Newton steps so that FK(IK(T)) = T to
-floating-point precision.
+seed, polished by Newton steps so that FK(IK(T)) = T to floating-point precision.
 """
 
 from __future__ import annotations
@@ -123,23 +122,25 @@ class Robot:
         if not candidates:
             return IKResult(None, False, geometric_reason)
 
-        polished = [self._polish(T, q) for q in candidates]
-        polished = [q for q in polished if max(se3.pose_difference(self.fk(q), T)) < 1e-7]
-        if not polished:  # cannot happen for a rigid T; guards the closed form itself
-            return IKResult(None, False, "no joint solution reproduces the pose to 1e-7")
         within = [
-            q for q in (self._nearest_within_limits(q, seed) for q in polished) if q is not None
+            q for q in (self._nearest_within_limits(q, seed) for q in candidates) if q is not None
         ]
         if not within:
-            closest = min(polished, key=self._limit_excess)
+            closest = min(candidates, key=self._limit_excess)
             return IKResult(
                 None,
                 False,
-                f"beyond the joint limits: the closest of {len(polished)} solutions needs "
+                f"beyond the joint limits: the closest of {len(candidates)} solutions needs "
                 + self._describe_violation(closest),
             )
-        best = min(within, key=lambda q: float(np.linalg.norm(q - seed)))
-        return IKResult(best, True, "", se3.pose_difference(self.fk(best), T))
+        # Polishing costs Newton steps: only the solution taken (the next where it fails).
+        for q in sorted(within, key=lambda q: float(np.linalg.norm(q - seed))):
+            q = self._polish(T, q)
+            residual = se3.pose_difference(self.fk(q), T)
+            if max(residual) < 1e-7:
+                return IKResult(q, True, "", residual)
+        # Cannot happen for a rigid T; guards the closed form itself.
+        return IKResult(None, False, "no joint solution reproduces the pose to 1e-7")
 
     def _check_shape(self) -> None:
         d, a, al = self.d_mm, self.a_mm, self.alpha_rad
@@ -189,10 +190,10 @@ class Robot:
                 theta2 = np.arctan2(y, x) - np.arctan2(L3 * np.sin(gamma), a2 + L3 * np.cos(gamma))
                 theta3 = gamma + beta
                 q123 = np.array([theta1, theta2, theta3]) - off[:3]
-                A = self.link_transforms(np.r_[q123, 0.0, 0.0, 0.0])
+                A = self.link_transforms(np.concatenate([q123, np.zeros(3)]))
                 R03 = (A[0] @ A[1] @ A[2])[:3, :3]
                 for q456 in self._wrist_solutions(R03.T @ T[:3, :3], seed):
-                    solutions.append(np.r_[q123, q456])
+                    solutions.append(np.concatenate([q123, q456]))
         reason = ""
         if not solutions:
             reason = (
@@ -249,7 +250,7 @@ class Robot:
         def error(q_: np.ndarray) -> np.ndarray:
             T_q = self.fk(q_)
             dw = T_q[:3, :3] @ se3.axis_angle_from_R(T_q[:3, :3].T @ T[:3, :3])
-            return np.r_[T[:3, 3] - T_q[:3, 3], dw]
+            return np.concatenate([T[:3, 3] - T_q[:3, 3], dw])
 
         e = error(q)
         for _ in range(iterations):
@@ -264,16 +265,14 @@ class Robot:
 
     def _nearest_within_limits(self, q: np.ndarray, seed: np.ndarray) -> np.ndarray | None:
         """q with each joint shifted by a multiple of 2 pi to be in limits and near the seed."""
-        out = np.empty(6)
-        for i in range(6):
-            lo, hi = self.joint_limits_rad[i]
-            k_lo = np.ceil((lo - _ANGLE_ATOL - q[i]) / (2 * np.pi))
-            k_hi = np.floor((hi + _ANGLE_ATOL - q[i]) / (2 * np.pi))
-            if k_lo > k_hi:
-                return None
-            options = q[i] + 2 * np.pi * np.arange(k_lo, k_hi + 1)
-            out[i] = options[np.argmin(np.abs(options - seed[i]))]
-        return out
+        lo, hi = self.joint_limits_rad.T
+        turn = 2 * np.pi
+        k_lo = np.ceil((lo - _ANGLE_ATOL - q) / turn)
+        k_hi = np.floor((hi + _ANGLE_ATOL - q) / turn)
+        if np.any(k_lo > k_hi):
+            return None
+        # |q + 2 pi k - seed| is convex in k: the nearest whole turn, clipped to the range.
+        return q + turn * np.clip(np.round((seed - q) / turn), k_lo, k_hi)
 
     def _excess_per_joint(self, q: np.ndarray) -> np.ndarray:
         """(6,) how far, rad, each joint of q is from its range at the best 2 pi multiple."""
