@@ -272,13 +272,15 @@ def errors(T: np.ndarray, truth: np.ndarray) -> tuple[float, float]:
     return float(d_mm), float(np.degrees(a_rad))
 
 
-def _solved(solve, truth: np.ndarray) -> tuple[float, float]:
-    """(mm, deg) off the truth of the transform solve() returns, (nan, nan) where the
-    stations cannot determine it (HandEyeError: a study's few stations may not)."""
+def _solved(truth: np.ndarray, solver, *args) -> tuple[float, float]:
+    """(mm, deg) off the truth of the transform solver(*args) gives (its T_robot_eih
+    or T_base_eth), (nan, nan) where the stations cannot determine it (HandEyeError: a
+    study's few stations may not)."""
     try:
-        return errors(solve(), truth)
+        r = solver(*args)
     except HandEyeError:
         return (float("nan"), float("nan"))
+    return errors(r.T_robot_eih if hasattr(r, "T_robot_eih") else r.T_base_eth, truth)
 
 
 def one_trial(sim: CalibrationSim, n: int, noises_px: list[float], methods: list[str], rng) -> dict:
@@ -304,28 +306,26 @@ def one_trial(sim: CalibrationSim, n: int, noises_px: list[float], methods: list
         boards = noisy_board_poses(found["eih"], sim.eih, noise, rng)
         r: dict = {"eye_in_hand": {}, "classic": {}}
         for m in methods:
-            r["eye_in_hand"][m] = _solved(
-                lambda m=m: eye_in_hand(flanges, boards, m).T_robot_eih, cell.T_robot_eih
-            )
-        shared_flanges = noisy_flanges(shared_eih.T_base_robot, rep, rng)
-        shared_boards = noisy_board_poses(found["shared_eih"], sim.eih, noise, rng)
-        shared_eth_found = noisy(found["shared_eth"], noise, rng)
-        r["shortcut"] = _solved(
-            lambda: eye_to_hand_from_eih(
-                shared_flanges,
-                eye_in_hand(flanges, boards, "park").T_robot_eih,
-                shared_boards,
-                shared_eth_found,
+            r["eye_in_hand"][m] = _solved(cell.T_robot_eih, eye_in_hand, flanges, boards, m)
+        try:
+            park = eye_in_hand(flanges, boards, "park").T_robot_eih
+        except HandEyeError:
+            park = None
+        r["shortcut"] = (float("nan"), float("nan"))
+        if park is not None:
+            r["shortcut"] = _solved(
+                cell.T_base_eth,
+                eye_to_hand_from_eih,
+                noisy_flanges(shared_eih.T_base_robot, rep, rng),
+                park,
+                noisy_board_poses(found["shared_eih"], sim.eih, noise, rng),
+                noisy(found["shared_eth"], noise, rng),
                 sim.eth.camera.K,
                 sim.eth.camera.dist,
-            ).T_base_eth,
-            cell.T_base_eth,
-        )
+            )
         held_flanges = noisy_flanges(held.T_base_robot, rep, rng)
         held_boards = noisy_board_poses(found["held"], sim.eth, noise, rng)
         for m in methods:
-            r["classic"][m] = _solved(
-                lambda m=m: eye_to_hand(held_flanges, held_boards, m).T_base_eth, cell.T_base_eth
-            )
+            r["classic"][m] = _solved(cell.T_base_eth, eye_to_hand, held_flanges, held_boards, m)
         out[noise] = r
     return out

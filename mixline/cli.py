@@ -28,6 +28,8 @@ from typing import Any, NoReturn
 
 import numpy as np
 
+from inference.robot_link import LINK_NAME, LinkError
+from inference.robot_sim import JOINT_SPEED_DEG_S
 from mixline import se3
 from mixline.cell import Cell, T_belt_object_on_belt, product_targets
 from mixline.config import CONFIG_DIR, Catalogue, load_catalogue
@@ -365,6 +367,18 @@ def build_parser() -> argparse.ArgumentParser:
     ex.add_argument(
         "--calibration-images", type=int, default=64, help="how many of them (default 64)"
     )
+    rs = sub.add_parser(
+        "robot-sim", help="a simulated controller reading the exchange area every cycle"
+    )
+    rs.add_argument("--cycle-ms", type=_positive, default=4.0, help="its cycle (default 4 ms)")
+    rs.add_argument("--link", default=LINK_NAME, help=f"exchange area's name ({LINK_NAME})")
+    rs.add_argument("--duration-s", type=_positive, help="stop after this long (default: Ctrl-C)")
+    rs.add_argument(
+        "--joint-speed-deg-s", type=_positive, default=JOINT_SPEED_DEG_S, help="each joint's"
+    )
+    rs.add_argument(
+        "--stale-ms", type=_positive, default=1000.0, help="heartbeat age that means stale"
+    )
     return parser
 
 
@@ -687,6 +701,37 @@ def _finite(text: str) -> float:
     return value
 
 
+def _positive(text: str) -> float:
+    value = _finite(text)
+    if value <= 0:
+        raise argparse.ArgumentTypeError(f"must be positive, got {text!r}")
+    return value
+
+
+def cmd_robot_sim(args: argparse.Namespace, cell: Cell) -> dict:
+    """Run the simulated controller; its events as JSON lines, then the summary."""
+    from inference.robot_link import LinkReader
+    from inference.robot_sim import RobotSim
+
+    def event(e: dict) -> None:
+        print(json.dumps(e), flush=True)
+
+    with LinkReader(args.link) as reader:
+        sim = RobotSim(
+            reader,
+            cell.robot,
+            cycle_s=args.cycle_ms / 1000.0,
+            joint_speed_deg_s=args.joint_speed_deg_s,
+            stale_s=args.stale_ms / 1000.0,
+            on_event=event,
+        )
+        try:
+            sim.run(duration_s=args.duration_s if args.duration_s else float("inf"))
+        except KeyboardInterrupt:
+            pass
+    return sim.report.summary() | {"cycle_ms": args.cycle_ms}
+
+
 #: Options whose value is a comma list that may start with a minus sign, which argparse
 #: would otherwise take for an option ("--joints-deg -10,0,0,0,60,0").
 _LIST_OPTIONS = ("--joints-deg", "--seed-deg", "--light-screen")
@@ -727,6 +772,8 @@ def main(argv: list[str] | None = None) -> int:
         if args.command == "robot":
             handler = cmd_robot_fk if args.robot_command == "fk" else cmd_robot_ik
             out = handler(args, cell)
+        elif args.command == "robot-sim":
+            out = cmd_robot_sim(args, cell)
         else:
             catalogue = load_catalogue(args.products)
             try:
@@ -747,7 +794,7 @@ def main(argv: list[str] | None = None) -> int:
             if args.command == "cycle" and not args.json:
                 _print_cycle(out, catalogue)
                 return 0
-    except (ConfigError, UsageError, ValueError) as exc:
+    except (ConfigError, UsageError, ValueError, LinkError) as exc:
         print(f"mixline: error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
     print(_dumps(out))

@@ -1,0 +1,237 @@
+"""The shared-memory exchange area: layout, atomic updates, staleness, bad use."""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import os
+import struct
+import time
+
+import numpy as np
+import pytest
+
+from inference import robot_link as rl
+from inference.robot_link import CHECKED, REACHABLE, LinkError, LinkReader, LinkWriter, Slot
+
+
+@pytest.fixture
+def name():
+    return f"mixline-test-{os.getpid()}-{time.monotonic_ns()}"
+
+
+def _slots(update: int, n: int) -> list[Slot]:
+    """Slots whose every field follows from the update number: a torn copy mixes two."""
+    out = []
+    for k in range(n):
+        T = np.eye(4)
+        T[:3, 3] = [update, update + k, -update]
+        out.append(
+            Slot(f"p{update % 7}", f"t{k}-{update}", T, np.full(6, update * 1e-3 + k),
+                 REACHABLE | CHECKED, k)
+        )  # fmt: skip
+    return out
+
+
+def _consistent(snap) -> bool:
+    u = snap.update
+    if snap.update == 0:
+        return len(snap.slots) == 0
+    if len(snap.slots) != 1 + u % 5:
+        return False
+    for k, s in enumerate(snap.slots):
+        if s.product != f"p{u % 7}" or s.target != f"t{k}-{u}" or s.index != k:
+            return False
+        if not np.array_equal(s.T_base_robot[:3, 3], [u, u + k, -u]):
+            return False
+        if not np.all(s.joints_rad == u * 1e-3 + k):
+            return False
+    return True
+
+
+def test_the_layout_is_the_documented_one(name):
+    with LinkWriter(name, slot_count=4) as w:
+        w.publish(_slots(3, 2), timestamp_s=1234.5)
+        raw = bytes(w._shm.buf[: rl.HEADER_SIZE + 4 * rl.SLOT_SIZE])
+    assert raw[:8] == b"MIXLINK\x00"
+    assert struct.unpack_from("<IIII", raw, 8) == (1, 4, 256, 128)
+    seq, heartbeat = struct.unpack_from("<QQ", raw, 24)
+    assert seq % 2 == 0 and seq == 4 and heartbeat == 2  # two updates: the first beat, one publish
+    assert struct.unpack_from("<Q", raw, 48)[0] == 1  # update
+    assert struct.unpack_from("<d", raw, 56)[0] == 1234.5  # timestamp
+    assert struct.unpack_from("<I", raw, 64)[0] == 2  # count
+    slot1 = 128 + 256
+    assert raw[slot1 : slot1 + 32].rstrip(b"\x00") == b"p3"
+    assert raw[slot1 + 32 : slot1 + 64].rstrip(b"\x00") == b"t1-3"
+    T = np.array(struct.unpack_from("<16d", raw, slot1 + 64)).reshape(4, 4)
+    assert T[:3, 3].tolist() == [3.0, 4.0, -3.0] and T[3].tolist() == [0, 0, 0, 1]
+    assert struct.unpack_from("<6d", raw, slot1 + 192) == (1.003,) * 6
+    assert struct.unpack_from("<II", raw, slot1 + 240) == (REACHABLE | CHECKED, 1)
+
+
+def test_a_reader_sees_each_update_whole_and_the_heartbeat(name):
+    with LinkWriter(name, slot_count=8) as w, LinkReader(name) as r:
+        first = r.read()
+        assert first.update == 0 and first.slots == () and first.heartbeat == 1
+        w.publish(_slots(7, 3), timestamp_s=99.0)
+        snap = r.read()
+        assert snap.update == 1 and snap.timestamp_s == 99.0 and len(snap.slots) == 3
+        assert snap.slots[2].target == "t2-7" and snap.slots[2].T_base_robot[1, 3] == 9.0
+        w.beat()
+        later = r.read()
+        assert later.heartbeat == snap.heartbeat + 1 and later.update == 1
+        assert rl.heartbeat_age_s(later) < 1.0
+        assert rl.heartbeat_age_s(later, later.heartbeat_s + 5.0) == 5.0
+
+
+def test_a_reader_never_waits_on_a_writer_caught_mid_update(name):
+    """A writer that died between its two counter steps leaves the counter odd: the
+    reader gives up after its tries instead of spinning."""
+    with LinkWriter(name) as w, LinkReader(name) as r:
+        w._begin()
+        t0 = time.perf_counter()
+        assert r.read() is None
+        assert time.perf_counter() - t0 < 0.01 and r.retries == rl.READ_TRIES
+        w._end()
+        assert r.read() is not None
+
+
+def test_only_reachable_checked_targets_are_sent(name):
+    with LinkWriter(name, slot_count=2) as w:
+        bad = _slots(1, 1)[0]
+        with pytest.raises(LinkError, match="not reachable and checked"):
+            w.publish([Slot(bad.product, bad.target, bad.T_base_robot, bad.joints_rad,
+                            REACHABLE, 0)])  # fmt: skip
+        with pytest.raises(LinkError, match="holds 2"):
+            w.publish(_slots(4, 3))
+        with pytest.raises(LinkError, match="longer than 32 bytes"):
+            w.publish([Slot("x" * 33, "t", np.eye(4), np.zeros(6), REACHABLE | CHECKED, 0)])
+        with pytest.raises(LinkError, match="non-finite"):
+            w.publish([Slot("p", "t", np.full((4, 4), np.nan), np.zeros(6),
+                            REACHABLE | CHECKED, 0)])  # fmt: skip
+        assert LinkReader(name).read().update == 0  # nothing half-published
+
+
+def test_slots_come_only_from_a_located_result_and_its_reachable_targets():
+    T = np.eye(4).tolist()
+    loc = {
+        "located": True,
+        "product": "compact-700",
+        "targets": [
+            {"name": "label", "T_base_robot": T, "joints_deg": [0, 90, 0, 0, 0, 0],
+             "reachable": True},
+            {"name": "nut", "T_base_robot": T, "joints_deg": None, "reachable": False},
+        ],
+    }  # fmt: skip
+    slots = rl.slots_from_location(loc)
+    assert [s.target for s in slots] == ["label"] and slots[0].joints_rad[1] == np.pi / 2
+    assert slots[0].flags == REACHABLE | CHECKED
+    assert rl.slots_from_location(loc | {"located": False}) == []
+
+
+def test_opening_what_is_not_a_link_is_refused(name):
+    with pytest.raises(LinkError, match="is the writer running"):
+        LinkReader(name)
+    from multiprocessing import shared_memory
+
+    other = shared_memory.SharedMemory(name=name, create=True, size=256)
+    try:
+        with pytest.raises(LinkError, match="not a mixline link"):
+            LinkReader(name)
+        with pytest.raises(LinkError, match="exists already"):
+            LinkWriter(name)
+    finally:
+        other.close()
+        other.unlink()
+
+
+def _write_forever(name: str, ready, stop) -> None:
+    with LinkWriter(name, slot_count=8) as w:
+        ready.set()
+        u = 0
+        while not stop.is_set():
+            u += 1
+            w.publish(_slots(u, 1 + u % 5))
+            if u % 50 == 0:
+                w.beat()
+
+
+def test_no_torn_read_over_100000_cycles_with_the_writer_in_another_process(name):
+    ctx = mp.get_context("fork")
+    ready, stop = ctx.Event(), ctx.Event()
+    writer = ctx.Process(target=_write_forever, args=(name, ready, stop), daemon=True)
+    writer.start()
+    try:
+        assert ready.wait(10)
+        with LinkReader(name) as r:
+            torn = busy = 0
+            updates = set()
+            for _ in range(100_000):
+                snap = r.read()
+                if snap is None:
+                    busy += 1
+                    continue
+                torn += not _consistent(snap)
+                updates.add(snap.update)
+        print(f"100000 reads: {len(updates)} updates seen, {busy} busy, {r.retries} retries")
+        assert torn == 0
+        assert len(updates) > 100  # the writer really was writing meanwhile
+    finally:
+        stop.set()
+        writer.join(10)
+    assert writer.exitcode == 0
+
+
+def _reachable_slots(robot, update, n=3):
+    out = []
+    for k in range(n):
+        q = robot.home_rad + np.radians([10.0 * (k + 1), -5.0, 5.0, 0.0, 10.0, 0.0])
+        T = robot.fk(q)
+        out.append(Slot("p", f"t{k}", T, robot.ik(T, robot.home_rad).joints_rad,
+                        REACHABLE | CHECKED, k))  # fmt: skip
+    return out
+
+
+def test_the_simulated_controller_visits_each_new_target_in_order(name):
+    from inference.robot_sim import RobotSim
+    from mixline.cell import Cell
+
+    robot = Cell.load().robot
+    events = []
+    with LinkWriter(name) as w, LinkReader(name) as r:
+        sim = RobotSim(r, robot, cycle_s=0.004, joint_speed_deg_s=100.0, stale_s=10.0,
+                       on_event=events.append)  # fmt: skip
+        w.publish(_reachable_slots(robot, 1))
+        t0 = time.monotonic()
+        for i in range(100):  # 0.4 s of cycles on a simulated clock
+            sim.step(t0 + i * 0.004)
+        w.publish(_reachable_slots(robot, 2)[:1])  # the next unit
+        for i in range(100, 200):
+            sim.step(t0 + i * 0.004)
+    # Each move turns its largest joint by 10 deg: 0.1 s at 100 deg/s, 25 cycles.
+    arrived = [e for e in events if e["event"] == "arrived"]
+    assert [(e["update"], e["target"]) for e in arrived] == [(1, "t0"), (1, "t1"), (1, "t2"),
+                                                            (2, "t0")]  # fmt: skip
+    assert all(abs(e["move_s"] - 0.1) <= 0.0041 for e in arrived[:3]), arrived
+    assert all(e["error_mm"] < 10 * robot.repeatability_mm for e in arrived)
+    assert sim.report.refused == [] and sim.report.busy_reads == 0
+
+
+def test_the_controller_refuses_what_its_arm_cannot_take_and_notices_a_stale_writer(name):
+    from inference.robot_sim import RobotSim
+    from mixline.cell import Cell
+
+    robot = Cell.load().robot
+    events = []
+    with LinkWriter(name) as w, LinkReader(name) as r:
+        sim = RobotSim(r, robot, stale_s=0.5, on_event=events.append)
+        far = np.eye(4)
+        far[:3, 3] = [5000.0, 0.0, 0.0]  # beyond the arm's reach
+        w.publish([Slot("p", "far", far, np.zeros(6), REACHABLE | CHECKED, 0)])
+        now = time.monotonic()
+        sim.step(now)
+        assert events[0]["event"] == "refused" and "reach" in events[0]["reason"]
+        sim.step(now + 0.6)  # no beat for 0.6 s
+        assert events[-1] == {"event": "writer stale"} and sim.report.stale_events == 1
+        w.beat()
+        sim.step(time.monotonic())
+        assert events[-1] == {"event": "writer back"}
