@@ -367,6 +367,14 @@ def build_parser() -> argparse.ArgumentParser:
     ex.add_argument(
         "--calibration-images", type=int, default=64, help="how many of them (default 64)"
     )
+    sv = sub.add_parser("serve", help="the locate service over HTTP (FastAPI on uvicorn)")
+    sv.add_argument("--host", default="127.0.0.1", help="address to listen on (127.0.0.1)")
+    sv.add_argument("--port", type=int, default=8000, help="port (8000)")
+    sv.add_argument("--workers", type=int, default=1, help="processes, each with the model")
+    sv.add_argument("--model", type=Path, help="network (.onnx or .pt; configs/locate.yaml's)")
+    sv.add_argument(
+        "--queue", type=int, default=4, help="requests that may wait per worker (4); more get 503"
+    )
     rs = sub.add_parser(
         "robot-sim", help="a simulated controller reading the exchange area every cycle"
     )
@@ -708,6 +716,35 @@ def _positive(text: str) -> float:
     return value
 
 
+def cmd_serve(args: argparse.Namespace) -> None:
+    """Run uvicorn with the service's factory; the workers read their paths from the
+    environment (each loads the model once)."""
+    try:
+        import uvicorn
+    except ImportError:
+        raise UsageError("mixline serve needs the serve extra: pip install -e '.[serve]'") from None
+    if args.workers < 1 or args.queue < 0 or not 0 < args.port < 65536:
+        raise UsageError("--workers must be at least 1, --queue at least 0, --port 1-65535")
+    os.environ["MIXLINE_CELL"] = str(args.cell.resolve())
+    os.environ["MIXLINE_PRODUCTS"] = str(args.products.resolve())
+    os.environ["MIXLINE_QUEUE"] = str(args.queue)
+    if args.model:
+        if not args.model.is_file():
+            raise UsageError(f"--model: no file {args.model}")
+        os.environ["MIXLINE_MODEL"] = str(args.model.resolve())
+    for path in (args.cell, args.products):
+        if not path.is_file():
+            raise UsageError(f"no file {path}")
+    uvicorn.run(
+        "inference.service:app_factory",
+        factory=True,
+        host=args.host,
+        port=args.port,
+        workers=args.workers,
+        log_level="info",
+    )
+
+
 def cmd_robot_sim(args: argparse.Namespace, cell: Cell) -> dict:
     """Run the simulated controller; its events as JSON lines, then the summary."""
     from inference.robot_link import LinkReader
@@ -753,6 +790,9 @@ def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     args = build_parser().parse_args(_join_list_values(argv))
     try:
+        if args.command == "serve":
+            cmd_serve(args)
+            return 0
         if args.command == "calib":
             print(_dumps(cmd_calib(args)))
             return 0

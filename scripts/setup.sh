@@ -54,7 +54,7 @@ pip install "torch==$TORCH_VERSION"
 
 # 4. The package and all its extras (editable, so that configs/ is found beside it).
 say "installing mixline with its extras"
-pip install -e ".[ml,render,dev]"
+pip install -e ".[ml,render,serve,dev]"
 
 # 5. PyOpenGL after pyrender, which pins an older one.
 say "installing PyOpenGL==$PYOPENGL_VERSION over pyrender's pin"

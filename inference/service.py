@@ -1,0 +1,421 @@
+"""The locate service: ``mixline serve`` (FastAPI on uvicorn).
+
+Each worker process loads the model once, warms it up on a blank image and only then
+reports ready. Requests are located one at a time per worker, on one thread beside
+the event loop; at most ``queue`` more wait, and any beyond are answered 503 at once
+(overload never piles requests up in memory).
+
+Routes:
+
+- ``POST /v1/locate?product=NAME`` or ``?light_screen_mm=W,H`` (or neither: the type is
+  told by the top plate), ``&overlay=true`` to get the picture: the body is the image
+  (PNG, JPEG or PGM, raw or as the ``image`` field of a multipart form) -> the
+  ``mixline locate`` JSON, with ``overlay_png_base64`` when asked.
+- ``GET /v1/products``, ``GET /healthz`` (the process answers), ``GET /readyz`` (model
+  loaded and warmed up), ``GET /metrics`` (Prometheus text, this worker's), ``GET /``
+  (the operator page).
+
+Bad input is answered with its reason and never 500: too large a body 413; not an
+image, or a corrupt one, 400; an image whose size is not the guidance camera's field,
+an unknown product or light-screen sizes that match no type 422. The image's size is
+read from its header before it is decoded, so a small file that claims a huge image
+costs nothing.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import base64
+import os
+import struct
+import threading
+import time
+from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+from fastapi import FastAPI, Request
+from fastapi.exceptions import RequestValidationError
+from fastapi.responses import HTMLResponse, JSONResponse, PlainTextResponse
+from starlette.exceptions import HTTPException as StarletteHTTPException
+
+from inference.locator import LocateInputError, Locator, image_camera
+from mixline.cell import Cell
+from mixline.config import Catalogue
+from mixline.identify import IdentificationError, identify
+
+#: The largest body taken (a 5 MP 16-bit PNG is about 10 MB).
+MAX_BODY_BYTES = 32 * 1024 * 1024
+#: Requests that may wait for the locator, per worker, beyond the one it runs.
+QUEUE = 4
+#: Latency histogram's upper bounds, s.
+LATENCY_BUCKETS_S = (0.025, 0.05, 0.1, 0.25, 0.5, 1.0, 2.5, 5.0, 10.0)
+PAGE = Path(__file__).with_name("operator.html")
+
+
+class ApiError(Exception):
+    """A request answered with ``status`` and ``message`` (never a traceback)."""
+
+    def __init__(self, status: int, message: str) -> None:
+        super().__init__(message)
+        self.status, self.message = status, message
+
+
+def image_header_size(data: bytes) -> tuple[int, int]:
+    """(width, height) px from a PNG, JPEG or PGM/PPM header, without decoding;
+    ApiError 400 for anything else or a header cut short."""
+    if not data:
+        raise ApiError(400, "the body is empty: send a PNG, JPEG or PGM image")
+    if data[:8] == b"\x89PNG\r\n\x1a\n":
+        if len(data) < 24 or data[12:16] != b"IHDR":
+            raise ApiError(400, "a corrupt PNG: no image header")
+        return struct.unpack(">II", data[16:24])
+    if data[:2] == b"\xff\xd8":
+        return _jpeg_size(data)
+    if data[:2] in (b"P2", b"P5", b"P3", b"P6"):
+        fields = data[2:64].split(maxsplit=2)
+        try:
+            return int(fields[0]), int(fields[1])
+        except (IndexError, ValueError):
+            raise ApiError(400, "a corrupt PGM/PPM: no width and height") from None
+    raise ApiError(400, "not an image: the body must be a PNG, JPEG or PGM file")
+
+
+def _jpeg_size(data: bytes) -> tuple[int, int]:
+    at = 2
+    while at + 4 <= len(data):
+        if data[at] != 0xFF:
+            break
+        marker = data[at + 1]
+        if marker in (0xD8, 0x01) or 0xD0 <= marker <= 0xD7:  # no length
+            at += 2
+            continue
+        (length,) = struct.unpack(">H", data[at + 2 : at + 4])
+        # Start of frame (baseline, progressive, ...), not DHT (C4), JPG (C8), DAC (CC).
+        if 0xC0 <= marker <= 0xCF and marker not in (0xC4, 0xC8, 0xCC):
+            if at + 9 > len(data):
+                break
+            h, w = struct.unpack(">HH", data[at + 5 : at + 9])
+            return w, h
+        at += 2 + length
+    raise ApiError(400, "a corrupt JPEG: no frame header")
+
+
+def decode_image(data: bytes) -> np.ndarray:
+    """The body as OpenCV reads it (grey, BGR or BGRA, 8 or 16 bit); ApiError 400."""
+    if not data:
+        raise ApiError(400, "the body is empty: send a PNG, JPEG or PGM image")
+    image = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
+    if image is None:
+        raise ApiError(400, "a corrupt image: OpenCV cannot decode it")
+    return image
+
+
+class Metrics:
+    """This worker's counters, as Prometheus text."""
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self.requests: dict[tuple[str, int], int] = {}
+        self.buckets = [0] * (len(LATENCY_BUCKETS_S) + 1)
+        self.latency_sum = 0.0
+        self.latency_count = 0
+        self.located = 0
+        self.not_located = 0
+
+    def observe(self, route: str, status: int, seconds: float) -> None:
+        with self._lock:
+            self.requests[(route, status)] = self.requests.get((route, status), 0) + 1
+            if route == "/v1/locate":
+                k = next(
+                    (i for i, b in enumerate(LATENCY_BUCKETS_S) if seconds <= b),
+                    len(LATENCY_BUCKETS_S),
+                )
+                self.buckets[k] += 1
+                self.latency_sum += seconds
+                self.latency_count += 1
+
+    def result(self, located: bool) -> None:
+        with self._lock:
+            if located:
+                self.located += 1
+            else:
+                self.not_located += 1
+
+    def text(self) -> str:
+        with self._lock:
+            lines = [
+                "# HELP mixline_requests_total Requests answered, by route and status.",
+                "# TYPE mixline_requests_total counter",
+            ]
+            for (route, status), n in sorted(self.requests.items()):
+                lines.append(f'mixline_requests_total{{route="{route}",status="{status}"}} {n}')
+            lines += [
+                "# HELP mixline_locate_seconds Time to answer POST /v1/locate.",
+                "# TYPE mixline_locate_seconds histogram",
+            ]
+            total = 0
+            for bound, n in zip(LATENCY_BUCKETS_S, self.buckets, strict=False):
+                total += n
+                lines.append(f'mixline_locate_seconds_bucket{{le="{bound:g}"}} {total}')
+            total += self.buckets[-1]
+            lines.append(f'mixline_locate_seconds_bucket{{le="+Inf"}} {total}')
+            lines.append(f"mixline_locate_seconds_sum {self.latency_sum:.6f}")
+            lines.append(f"mixline_locate_seconds_count {self.latency_count}")
+            lines += [
+                "# HELP mixline_units_total Units answered, by whether they were located.",
+                "# TYPE mixline_units_total counter",
+                f'mixline_units_total{{located="true"}} {self.located}',
+                f'mixline_units_total{{located="false"}} {self.not_located}',
+            ]
+        return "\n".join(lines) + "\n"
+
+
+@dataclass
+class LocateService:
+    """What a worker holds: the cell, the catalogue and the locator (framework-free:
+    locate() takes the body's bytes and the query's values)."""
+
+    cell: Cell
+    catalogue: Catalogue
+    locator: Locator
+
+    def products(self, product: str | None, light_screen_mm: str | None):
+        """The types to try; ApiError 422 for an unknown one or sizes matching none."""
+        if product is not None and light_screen_mm is not None:
+            raise ApiError(422, "give product or light_screen_mm, not both")
+        if product is not None:
+            names = [p.name for p in self.catalogue.products]
+            if product not in names:
+                raise ApiError(422, f"unknown product {product!r}; one of {', '.join(names)}")
+            return [self.catalogue.get(product)]
+        if light_screen_mm is not None:
+            try:
+                w, h = (float(x) for x in light_screen_mm.split(","))
+            except ValueError:
+                raise ApiError(
+                    422, f"light_screen_mm must be W,H in mm, got {light_screen_mm!r}"
+                ) from None
+            try:
+                tol = self.cell.light_screen_tolerance_mm
+                return [identify(self.catalogue, w, h, tol).product]
+            except (IdentificationError, ValueError) as exc:
+                raise ApiError(422, str(exc)) from None
+        return list(self.catalogue.products)
+
+    def check_size(self, width_px: int, height_px: int) -> None:
+        """ApiError 422 unless the size is the guidance camera's field at some scale."""
+        try:
+            image_camera(self.cell.guidance, width_px, height_px)
+        except LocateInputError as exc:
+            raise ApiError(422, str(exc)) from None
+
+    def locate(
+        self, data: bytes, product: str | None, light_screen_mm: str | None, overlay: bool
+    ) -> dict:
+        products = self.products(product, light_screen_mm)
+        self.check_size(*image_header_size(data))
+        image = decode_image(data)
+        self.check_size(image.shape[1], image.shape[0])  # the header may lie
+        try:
+            loc = (
+                self.locator.locate(image, products[0])
+                if len(products) == 1
+                else self.locator.locate_any(image, products)
+            )
+        except LocateInputError as exc:
+            raise ApiError(422, str(exc)) from None
+        out = loc.to_json()
+        if overlay:
+            from inference.overlay import draw_location
+
+            drawn = draw_location(image, loc, self.cell.guidance, self.catalogue.get(loc.product))
+            ok, buf = cv2.imencode(".png", drawn)
+            if ok:
+                out["overlay_png_base64"] = base64.b64encode(buf.tobytes()).decode("ascii")
+        return out
+
+
+def load_service(
+    cell_path: Path | None = None,
+    products_path: Path | None = None,
+    model: Path | None = None,
+    config_path: Path | None = None,
+) -> LocateService:
+    """The service from the configs (defaults: configs/) and the model they name."""
+    from inference.locator import load_locate_config
+    from mixline.config import CONFIG_DIR, load_catalogue
+    from train.evaluate import load_runner
+
+    cell = Cell.load(cell_path or CONFIG_DIR / "cell.yaml")
+    catalogue = load_catalogue(products_path or CONFIG_DIR / "products.yaml")
+    config, named = load_locate_config(config_path or CONFIG_DIR / "locate.yaml")
+    runner = load_runner(model or named, threads=config.threads)
+    return LocateService(cell, catalogue, Locator(cell, runner, config))
+
+
+def create_app(
+    make_service: Callable[[], LocateService],
+    max_body_bytes: int = MAX_BODY_BYTES,
+    queue: int = QUEUE,
+):
+    """The FastAPI app. make_service runs once, at start-up, in the worker."""
+    from contextlib import asynccontextmanager
+
+    state: dict = {"service": None, "ready": False}
+    metrics = Metrics()
+    executor = ThreadPoolExecutor(max_workers=1, thread_name_prefix="locate")
+    slots = {"taken": 0, "limit": 1 + queue}
+
+    @asynccontextmanager
+    async def lifespan(_app):
+        loop = asyncio.get_running_loop()
+        service = await loop.run_in_executor(executor, make_service)
+        w, h = service.cell.guidance.width_px, service.cell.guidance.height_px
+        blank = np.zeros((h, w), np.uint8)
+        await loop.run_in_executor(executor, service.locator.corners, blank)  # warm-up
+        state["service"], state["ready"] = service, True
+        yield
+        executor.shutdown(wait=False, cancel_futures=True)
+
+    app = FastAPI(title="mixline", version="1", lifespan=lifespan)
+
+    def error(status: int, message: str) -> JSONResponse:
+        return JSONResponse({"error": message, "status": status}, status_code=status)
+
+    @app.exception_handler(ApiError)
+    async def _api_error(_request, exc: ApiError):
+        return error(exc.status, exc.message)
+
+    @app.exception_handler(StarletteHTTPException)
+    async def _http_error(_request, exc: StarletteHTTPException):
+        return error(exc.status_code, str(exc.detail))
+
+    @app.exception_handler(RequestValidationError)
+    async def _query_error(_request, exc: RequestValidationError):
+        parts = [
+            f"{'.'.join(str(x) for x in e.get('loc', ()))}: {e.get('msg', '')}"
+            for e in exc.errors()
+        ]
+        return error(422, "; ".join(parts) or "invalid request")
+
+    @app.exception_handler(Exception)
+    async def _unexpected(_request, exc: Exception):
+        return error(500, f"internal error: {type(exc).__name__}: {exc}")
+
+    @app.middleware("http")
+    async def _observe(request: Request, call_next):
+        t0 = time.perf_counter()
+        response = await call_next(request)
+        metrics.observe(request.url.path, response.status_code, time.perf_counter() - t0)
+        return response
+
+    async def read_body(request: Request) -> bytes:
+        length = request.headers.get("content-length")
+        if length is not None and length.isdigit() and int(length) > max_body_bytes:
+            raise ApiError(413, f"the body is {int(length)} bytes; at most {max_body_bytes}")
+        chunks, size = [], 0
+        async for chunk in request.stream():
+            size += len(chunk)
+            if size > max_body_bytes:
+                raise ApiError(413, f"the body is over {max_body_bytes} bytes")
+            chunks.append(chunk)
+        data = b"".join(chunks)
+        ctype = request.headers.get("content-type", "")
+        if not ctype.startswith("multipart/form-data"):
+            return data
+        return await _multipart_image(request, data, max_body_bytes)
+
+    @app.post("/v1/locate")
+    async def locate(
+        request: Request,
+        product: str | None = None,
+        light_screen_mm: str | None = None,
+        overlay: bool = False,
+    ):
+        if not state["ready"]:
+            raise ApiError(503, "the model is not loaded yet")
+        if slots["taken"] >= slots["limit"]:
+            raise ApiError(503, f"busy: {slots['taken']} requests in hand; try again shortly")
+        slots["taken"] += 1
+        try:
+            data = await read_body(request)
+            loop = asyncio.get_running_loop()
+            service: LocateService = state["service"]
+            out = await loop.run_in_executor(
+                executor, service.locate, data, product, light_screen_mm, overlay
+            )
+        finally:
+            slots["taken"] -= 1
+        metrics.result(out["located"])
+        return out
+
+    @app.get("/v1/products")
+    async def products():
+        service: LocateService | None = state["service"]
+        if service is None:
+            raise ApiError(503, "the model is not loaded yet")
+        return [
+            {"name": p.name, "width_mm": p.width_mm, "height_mm": p.height_mm}
+            for p in service.catalogue.products
+        ]
+
+    @app.get("/healthz")
+    async def healthz():
+        return {"status": "ok", "pid": os.getpid()}
+
+    @app.get("/readyz")
+    async def readyz():
+        if not state["ready"]:
+            return error(503, "the model is not loaded yet")
+        return {"status": "ready", "pid": os.getpid()}
+
+    @app.get("/metrics")
+    async def metrics_text():
+        return PlainTextResponse(metrics.text(), media_type="text/plain; version=0.0.4")
+
+    @app.get("/", response_class=HTMLResponse)
+    async def page():
+        return HTMLResponse(PAGE.read_text())
+
+    return app
+
+
+async def _multipart_image(request, data: bytes, max_bytes: int) -> bytes:
+    """The ``image`` field of a multipart body already read (and size-checked)."""
+    sent = False
+
+    async def receive():
+        nonlocal sent
+        if sent:
+            return {"type": "http.disconnect"}
+        sent = True
+        return {"type": "http.request", "body": data, "more_body": False}
+
+    try:
+        form = await Request(request.scope, receive).form(
+            max_files=1, max_fields=8, max_part_size=max_bytes
+        )
+    except Exception as exc:  # the parser's errors are not one class across versions
+        raise ApiError(400, f"a malformed multipart body: {exc}") from None
+    upload = form.get("image")
+    if upload is None or isinstance(upload, str):
+        raise ApiError(400, "the multipart body needs a file field named 'image'")
+    return await upload.read()
+
+
+def app_factory():
+    """uvicorn's factory (mixline serve): the service from the environment's paths."""
+    env = os.environ.get
+
+    def make() -> LocateService:
+        return load_service(
+            Path(env("MIXLINE_CELL")) if env("MIXLINE_CELL") else None,
+            Path(env("MIXLINE_PRODUCTS")) if env("MIXLINE_PRODUCTS") else None,
+            Path(env("MIXLINE_MODEL")) if env("MIXLINE_MODEL") else None,
+        )
+
+    return create_app(make, queue=int(env("MIXLINE_QUEUE", QUEUE)))
