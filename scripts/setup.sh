@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Set up mixline on a fresh machine: OSMesa, a virtual environment, torch (CPU),
+# Set up mixline on a fresh machine: OSMesa and chromium, a virtual environment, torch (CPU),
 # the package with all its extras, and the PyOpenGL that pyrender needs headless.
 # Idempotent: a second run returns at once unless pyproject.toml or this script changed.
 #
@@ -21,16 +21,27 @@ fi
 
 say() { printf '[setup] %s\n' "$*" >&2; }
 
-# 1. OSMesa, for rendering without a screen.
-if ! ldconfig -p | grep -q 'libOSMesa\.so'; then
-    say "installing Debian's libosmesa6"
-    sudo_cmd=""
+# 1. Debian packages: OSMesa, for rendering without a screen (needed); chromium and its
+#    driver, for the operator page's test in a real headless browser (the test is
+#    skipped without them, so a failed install of those two only warns).
+apt_install() {
+    local sudo_cmd=""
     if [ "$(id -u)" -ne 0 ]; then
-        command -v sudo >/dev/null || { say "libosmesa6 is missing and this user cannot install it (no root, no sudo)"; exit 1; }
+        command -v sudo >/dev/null || { say "$* missing and this user cannot install them (no root, no sudo)"; return 1; }
         sudo_cmd="sudo"
     fi
-    $sudo_cmd apt-get update -qq
-    DEBIAN_FRONTEND=noninteractive $sudo_cmd apt-get install -y -qq libosmesa6 >/dev/null
+    say "installing Debian's $*"
+    $sudo_cmd apt-get update -qq && \
+        DEBIAN_FRONTEND=noninteractive $sudo_cmd apt-get install -y -qq "$@" >/dev/null
+}
+if ! ldconfig -p | grep -q 'libOSMesa\.so'; then
+    apt_install libosmesa6 || exit 1
+fi
+browser=()
+command -v chromium >/dev/null || browser+=(chromium)
+command -v chromedriver >/dev/null || browser+=(chromium-driver)
+if [ ${#browser[@]} -gt 0 ]; then
+    apt_install "${browser[@]}" || say "warning: no ${browser[*]}: the operator page's browser test will be skipped"
 fi
 
 # 2. The virtual environment.

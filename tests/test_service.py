@@ -205,3 +205,65 @@ def test_fuzzed_bodies_and_queries_never_get_a_500(served, body, query):
     r = served.post("/v1/locate", params=query, content=body)
     assert r.status_code in (200, 400, 413, 422), (r.status_code, r.text)
     assert r.status_code == 200 or r.json()["error"]
+
+
+def _free_port() -> int:
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def test_the_operator_page_uploads_an_image_and_shows_the_overlay(parts, tmp_path):
+    """In a real headless browser (Debian's chromium, driven by chromedriver)."""
+    import shutil
+    import time
+
+    import uvicorn
+
+    chromedriver = shutil.which("chromedriver")
+    if chromedriver is None or shutil.which("chromium") is None:
+        pytest.skip("needs Debian's chromium and chromium-driver (scripts/setup.sh installs them)")
+    webdriver = pytest.importorskip("selenium.webdriver")
+    from selenium.webdriver.common.by import By
+    from selenium.webdriver.support.ui import WebDriverWait
+
+    cell, catalogue = parts
+    service = LocateService(cell, catalogue, Locator(cell, SlowNetwork()))
+    port = _free_port()
+    server = uvicorn.Server(
+        uvicorn.Config(create_app(lambda: service), host="127.0.0.1", port=port, log_level="error")
+    )
+    thread = threading.Thread(target=server.run, daemon=True)
+    thread.start()
+    image = tmp_path / "unit.png"
+    image.write_bytes(_png())
+    options = webdriver.ChromeOptions()
+    for flag in ("--headless=new", "--no-sandbox", "--disable-gpu", "--disable-dev-shm-usage"):
+        options.add_argument(flag)
+    options.binary_location = shutil.which("chromium")
+    browser = webdriver.Chrome(service=webdriver.ChromeService(chromedriver), options=options)
+    try:
+        deadline = time.monotonic() + 60
+        while not server.started and time.monotonic() < deadline:
+            time.sleep(0.1)
+        browser.get(f"http://127.0.0.1:{port}/")
+        wait = WebDriverWait(browser, 60)
+        wait.until(lambda b: len(b.find_elements(By.CSS_SELECTOR, "#product option")) > 1)
+        browser.find_element(By.ID, "image").send_keys(str(image))
+        browser.find_element(By.ID, "go").click()
+        wait.until(lambda b: b.find_element(By.ID, "overlay").is_displayed())
+        wait.until(lambda b: b.execute_script("return document.getElementById('overlay').complete"))
+        shown = browser.execute_script(
+            "const i = document.getElementById('overlay'); return [i.naturalWidth, i.naturalHeight];"
+        )
+        assert shown == [W, H]
+        status = browser.find_element(By.ID, "status").text
+        assert status.startswith("Not located:") and "ms" in status
+        corners = browser.find_elements(By.CSS_SELECTOR, "#tables table:first-child tr")
+        assert len(corners) == 5  # the head and TL, TR, BR, BL
+    finally:
+        browser.quit()
+        server.should_exit = True
+        thread.join(10)
