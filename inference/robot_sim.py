@@ -2,13 +2,13 @@
 
 It runs a fixed cycle: every ``cycle_s`` it reads the area (never waiting), and when a
 new update appears it takes that unit's targets in their visiting order. For each it
-checks the joints against its own IK of the pose (a target its arm cannot take is
-refused, not moved to), "moves" there in the time its slowest joint needs at
-``joint_speed_deg_s``, and reports the arrival with the flange pose reached: the target
-off by the arm's repeatability. A writer whose heartbeat is older than ``stale_s`` is
-reported stale (once, and again when it comes back). The cycle is kept by absolute
-deadlines, whatever the writer does; how late each cycle starts (its jitter) is
-measured.
+checks the sent joints: within its limits, and putting the flange at the sent pose by
+its own forward kinematics (a slot that fails is refused, not moved to). It "moves"
+there in the time its slowest joint needs at ``joint_speed_deg_s``, and reports the
+arrival with the flange pose reached: the target off by the arm's repeatability. A
+writer whose heartbeat is older than ``stale_s`` is reported stale (once, and again
+when it comes back). The cycle is kept by absolute deadlines, whatever the writer does;
+how late each cycle starts (its jitter) is measured.
 """
 
 from __future__ import annotations
@@ -20,6 +20,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from inference.robot_link import LinkReader, Slot, Snapshot, heartbeat_age_s
+from mixline import se3
 from mixline.robot import Robot
 
 #: A joint's speed when the cell config gives none, deg/s (a mid-size arm's slower axes).
@@ -135,16 +136,25 @@ class RobotSim:
             self._start(*self._queue.pop(0), now_s)
 
     def _start(self, update: int, slot: Slot, now_s: float) -> None:
-        ik = self.robot.ik(slot.T_base_robot, self.q)
-        if not ik.reachable or not np.allclose(ik.joints_rad, slot.joints_rad, atol=1e-3):
-            why = ik.reason if not ik.reachable else "the sent joints differ from the arm's IK"
+        why = self._refusal(slot)
+        if why:
             event = {"event": "refused", "update": update, "target": slot.target, "reason": why}
             self.report.refused.append(event)
             self.on_event(event)
             return
-        move_s = float(np.max(np.abs(ik.joints_rad - self.q)) / self.speed)
-        self.q = ik.joints_rad
+        move_s = float(np.max(np.abs(slot.joints_rad - self.q)) / self.speed)
+        self.q = slot.joints_rad.copy()
         self._moving = (update, slot, now_s + move_s, self.report.cycles)
+
+    def _refusal(self, slot: Slot) -> str:
+        """Why the arm will not take the slot ("" if it will): its joints outside the
+        limits, or not putting the flange at the sent pose (a corrupt or mixed slot)."""
+        if not self.robot.within_limits(slot.joints_rad):
+            return "the sent joints are beyond the joint limits"
+        d_mm, a_rad = se3.pose_difference(self.robot.fk(slot.joints_rad), slot.T_base_robot)
+        if d_mm > 0.01 or a_rad > 1e-5:
+            return f"the sent joints put the flange {d_mm:.2f} mm from the sent pose"
+        return ""
 
     def _arrive(self, update: int, slot: Slot, _done: float, started: int) -> None:
         rep_mm = self.robot.repeatability_mm
@@ -163,17 +173,24 @@ class RobotSim:
         self.report.arrivals.append(arrival)
         self.on_event(arrival.to_json())
 
-    def run(self, duration_s: float | None = None, cycles: int | None = None) -> SimReport:
-        """Cycle on absolute deadlines until duration_s or cycles (whichever first; one
-        of them is needed). A cycle that starts a whole period late is an overrun: the
-        deadlines skip ahead instead of bunching up."""
-        if duration_s is None and cycles is None:
-            raise ValueError("give a duration or a number of cycles")
+    def run(
+        self,
+        duration_s: float | None = None,
+        cycles: int | None = None,
+        stop: Callable[[], bool] | None = None,
+    ) -> SimReport:
+        """Cycle on absolute deadlines until duration_s, cycles or stop() (whichever
+        comes first; one of them is needed). A cycle that starts a whole period late is
+        an overrun: the deadlines skip ahead instead of bunching up."""
+        if duration_s is None and cycles is None and stop is None:
+            raise ValueError("give a duration, a number of cycles or a stop test")
         start = time.monotonic()
         deadline = start
         n = 0
-        while (cycles is None or n < cycles) and (
-            duration_s is None or deadline - start < duration_s
+        while (
+            (cycles is None or n < cycles)
+            and (duration_s is None or deadline - start < duration_s)
+            and (stop is None or not stop())
         ):
             now = time.monotonic()
             if deadline > now:

@@ -375,6 +375,21 @@ def build_parser() -> argparse.ArgumentParser:
     sv.add_argument(
         "--queue", type=int, default=4, help="requests that may wait per worker (4); more get 503"
     )
+    rl = sub.add_parser(
+        "run-line", help="demo: guidance images -> locate -> exchange area -> simulated robot"
+    )
+    src = rl.add_mutually_exclusive_group(required=True)
+    src.add_argument("--images", type=Path, metavar="DIR", help="a folder of guidance images")
+    src.add_argument("--render", type=int, metavar="N", help="N units rendered on the fly")
+    rl.add_argument("--seed", type=int, default=0, help="the rendered units' seed")
+    rl.add_argument("--product", help="the type of every image (default: told by the plate)")
+    rl.add_argument("--model", type=Path, help="network (default: configs/locate.yaml's)")
+    rl.add_argument(
+        "--config", type=Path, default=CONFIG_DIR / "locate.yaml", help="locate config (YAML)"
+    )
+    rl.add_argument("--link", default=LINK_NAME, help=f"exchange area's name ({LINK_NAME})")
+    rl.add_argument("--cycle-ms", type=_positive, default=4.0, help="the controller's cycle")
+    rl.add_argument("--timeout-s", type=_positive, default=10.0, help="wait per unit, at most")
     rs = sub.add_parser(
         "robot-sim", help="a simulated controller reading the exchange area every cycle"
     )
@@ -745,6 +760,43 @@ def cmd_serve(args: argparse.Namespace) -> None:
     )
 
 
+def cmd_run_line(args: argparse.Namespace, cell: Cell, catalogue: Catalogue) -> dict:
+    """Each unit's record as a JSON line, then the summary."""
+    from inference.line import Unit, rendered_units, run_line
+    from inference.locator import LocateInputError, Locator, load_locate_config
+    from train.evaluate import load_runner
+
+    config, model = load_locate_config(args.config)
+    if args.product:
+        _product(catalogue, args.product)
+    if args.render is not None and args.render < 1:
+        raise UsageError(f"--render must be at least 1, got {args.render}")
+    locator = Locator(cell, load_runner(args.model or model, threads=config.threads), config)
+
+    def locate(unit: Unit) -> dict:
+        name = args.product or unit.product
+        try:
+            if name:
+                return locator.locate(unit.image, catalogue.get(name)).to_json()
+            return locator.locate_any(unit.image, list(catalogue.products)).to_json()
+        except LocateInputError as exc:
+            return {"located": False, "reason": f"{unit.name}: {exc}", "product": name}
+
+    if args.images:
+        paths = _image_paths([args.images])
+        units = (Unit(p.name, read_image(p)) for p in paths)
+    else:
+        units = rendered_units(args.render, args.seed)
+    return run_line(
+        units,
+        locate,
+        args.link,
+        cycle_s=args.cycle_ms / 1000.0,
+        timeout_s=args.timeout_s,
+        on_result=lambda r: print(json.dumps(r), flush=True),
+    )
+
+
 def cmd_robot_sim(args: argparse.Namespace, cell: Cell) -> dict:
     """Run the simulated controller; its events as JSON lines, then the summary."""
     from inference.robot_link import LinkReader
@@ -826,6 +878,7 @@ def main(argv: list[str] | None = None) -> int:
                 "targets": cmd_targets,
                 "locate": cmd_locate,
                 "locate-eval": cmd_locate_eval,
+                "run-line": cmd_run_line,
             }[args.command]
             out = handler(args, cell, catalogue)
             if args.command == "locate":

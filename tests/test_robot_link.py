@@ -225,11 +225,11 @@ def test_the_controller_refuses_what_its_arm_cannot_take_and_notices_a_stale_wri
     with LinkWriter(name) as w, LinkReader(name) as r:
         sim = RobotSim(r, robot, stale_s=0.5, on_event=events.append)
         far = np.eye(4)
-        far[:3, 3] = [5000.0, 0.0, 0.0]  # beyond the arm's reach
+        far[:3, 3] = [5000.0, 0.0, 0.0]  # not where the sent joints (all 0) put the flange
         w.publish([Slot("p", "far", far, np.zeros(6), REACHABLE | CHECKED, 0)])
         now = time.monotonic()
         sim.step(now)
-        assert events[0]["event"] == "refused" and "reach" in events[0]["reason"]
+        assert events[0]["event"] == "refused" and "from the sent pose" in events[0]["reason"]
         sim.step(now + 0.6)  # no beat for 0.6 s
         assert events[-1] == {"event": "writer stale"} and sim.report.stale_events == 1
         w.beat()

@@ -256,7 +256,7 @@ def test_the_operator_page_uploads_an_image_and_shows_the_overlay(parts, tmp_pat
         wait.until(lambda b: b.find_element(By.ID, "overlay").is_displayed())
         wait.until(lambda b: b.execute_script("return document.getElementById('overlay').complete"))
         shown = browser.execute_script(
-            "const i = document.getElementById('overlay'); return [i.naturalWidth, i.naturalHeight];"
+            "const i = document.getElementById('overlay');return [i.naturalWidth, i.naturalHeight];"
         )
         assert shown == [W, H]
         status = browser.find_element(By.ID, "status").text
