@@ -112,16 +112,37 @@ def eye_in_hand(
     if len(T_base_robot) != len(T_eih_board):
         raise HandEyeError(f"{len(T_base_robot)} robot poses but {len(T_eih_board)} board poses")
     check_stations(T_base_robot)
-    R, t = cv2.calibrateHandEye(
-        [T[:3, :3] for T in T_base_robot],
-        [T[:3, 3] for T in T_base_robot],
-        [T[:3, :3] for T in T_eih_board],
-        [T[:3, 3] for T in T_eih_board],
-        method=METHODS[method],
-    )
-    T = se3.make_T(se3.orthonormalise(R), np.asarray(t, float).ravel())
+    T = _calibrate_hand_eye(T_base_robot, T_eih_board, method)
     deg, mm = board_spread(T_base_robot, T_eih_board, T)
     return HandEyeResult(method, T, deg, mm)
+
+
+def _calibrate_hand_eye(A: list[np.ndarray], B: list[np.ndarray], method: str) -> np.ndarray:
+    """cv2.calibrateHandEye on gripper poses A and target poses B (4, 4 each), the
+    method by keyword, as a 4x4. Where a method finds too few motions it likes (Tsai
+    drops pairs of small rotation), OpenCV logs an error and returns the identity with
+    a zero translation: that is refused (HandEyeError), never passed on."""
+    level = cv2.utils.logging.getLogLevel()
+    cv2.utils.logging.setLogLevel(cv2.utils.logging.LOG_LEVEL_SILENT)
+    try:
+        R, t = cv2.calibrateHandEye(
+            [T[:3, :3] for T in A],
+            [T[:3, 3] for T in A],
+            [T[:3, :3] for T in B],
+            [T[:3, 3] for T in B],
+            method=METHODS[method],
+        )
+    finally:
+        cv2.utils.logging.setLogLevel(level)
+    R, t = np.asarray(R, float), np.asarray(t, float).ravel()
+    if not (np.all(np.isfinite(R)) and np.all(np.isfinite(t))) or (
+        np.array_equal(R, np.eye(3)) and not np.any(t)
+    ):
+        raise HandEyeError(
+            f"OpenCV's {method} found too few informative motions in the stations: "
+            "add stations with larger rotations between them"
+        )
+    return se3.make_T(se3.orthonormalise(R), t)
 
 
 def mean_pose(Ts: list[np.ndarray]) -> np.ndarray:
@@ -223,13 +244,6 @@ def eye_to_hand(
         raise HandEyeError(f"{len(T_base_robot)} robot poses but {len(T_eth_board)} board poses")
     check_stations(T_base_robot)
     inv = [se3.invert(G) for G in T_base_robot]
-    R, t = cv2.calibrateHandEye(
-        [T[:3, :3] for T in inv],
-        [T[:3, 3] for T in inv],
-        [T[:3, :3] for T in T_eth_board],
-        [T[:3, 3] for T in T_eth_board],
-        method=METHODS[method],
-    )
-    T = se3.make_T(se3.orthonormalise(R), np.asarray(t, float).ravel())
+    T = _calibrate_hand_eye(inv, T_eth_board, method)
     boards = [se3.compose(G, T, C) for G, C in zip(inv, T_eth_board, strict=True)]
     return EyeToHandResult(method, T, *_spread(boards, mean_pose(boards)))

@@ -82,7 +82,8 @@ def render(lens: Lens, texture: np.ndarray, A: np.ndarray, T_cam_board: np.ndarr
     for ideal in lens.ideal:
         p = ideal @ to_texture[:2, :2].T.astype(np.float32) + to_texture[:2, 2].astype(np.float32)
         wgt = ideal @ to_texture[2, :2].astype(np.float32) + np.float32(to_texture[2, 2])
-        mx, my = p[..., 0] / wgt, p[..., 1] / wgt
+        with np.errstate(divide="ignore", invalid="ignore"):  # rays along the board's plane
+            mx, my = p[..., 0] / wgt, p[..., 1] / wgt
         acc += cv2.remap(texture, mx, my, cv2.INTER_LINEAR, borderValue=230).astype(np.float32)
     return np.round(acc / len(lens.ideal)).astype(np.uint8)
 

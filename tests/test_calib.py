@@ -424,3 +424,13 @@ def test_the_cli_offers_calibrate_hand_eyes_methods():
     from mixline.cli import METHOD_NAMES  # listed there so that parsing needs no OpenCV
 
     assert METHOD_NAMES == list(METHODS)
+
+
+def test_a_method_that_finds_too_few_motions_is_refused_not_passed_on():
+    """Tsai drops station pairs of small rotation; where none is left OpenCV returns
+    the identity, which must not become the calibration."""
+    from calib.handeye import _calibrate_hand_eye
+
+    tiny = [se3.make_T(se3.Rx(0.001 * k), [0.0, 0.0, 0.0]) for k in range(3)]
+    with pytest.raises(HandEyeError, match="too few informative motions"):
+        _calibrate_hand_eye(tiny, tiny, "tsai")
