@@ -9,7 +9,8 @@ through each camera's lens at ``--scale`` of its resolution, the arm's repeatabi
 every flange pose): the error of T_robot_eih by each of OpenCV's methods, and of
 T_base_eth the paper's shortcut (from as many shared views) against the classic
 eye-to-hand (Park). Median over the trials (a trial whose stations a solver refuses
-is left out of it and counted in ``refused``). Prints a table; --png plots error against
+is left out of it and counted in ``refused``; the JSON also holds the worst trial of
+Park, the shortcut and the classic way). Prints a table; --png plots error against
 stations, one panel per calibration and unit, one line per method and noise.
 """
 
@@ -47,6 +48,11 @@ def study(stations, noises, trials, scale, seed=0) -> dict:
             row[f"eih_{m}"] = _median([r["eye_in_hand"][m] for r in rs])
         row["eth_shortcut"] = _median([r["shortcut"] for r in rs])
         row["eth_classic_park"] = _median([r["classic"]["park"] for r in rs])
+        row["worst"] = {
+            "eih_park": _worst([r["eye_in_hand"]["park"] for r in rs]),
+            "eth_shortcut": _worst([r["shortcut"] for r in rs]),
+            "eth_classic_park": _worst([r["classic"]["park"] for r in rs]),
+        }
         row["refused"] = sum(
             np.isnan(r["shortcut"][0]) or any(np.isnan(v[0]) for v in r["eye_in_hand"].values())
             for r in rs
@@ -62,8 +68,17 @@ def _median(errors: list[tuple[float, float]]) -> list[float]:
     return np.median(kept, axis=0).tolist() if len(kept) else [float("nan")] * 2
 
 
+def _worst(errors: list[tuple[float, float]]) -> list[float]:
+    """The largest mm and the largest deg over the trials not refused."""
+    e = np.array(errors, float)
+    kept = e[~np.isnan(e[:, 0])]
+    return kept.max(axis=0).tolist() if len(kept) else [float("nan")] * 2
+
+
 def print_table(result: dict) -> None:
-    keys = [k for k in result["rows"][0] if k not in ("stations", "noise_px", "refused")]
+    keys = [
+        k for k in result["rows"][0] if k not in ("stations", "noise_px", "refused", "worst")
+    ]
     print("median error, mm / deg, over", result["trials"], "trials")
     print("stations noise " + " ".join(f"{k:>18}" for k in keys) + " refused")
     for row in result["rows"]:
@@ -72,27 +87,31 @@ def print_table(result: dict) -> None:
 
 
 def plot(result: dict, path: Path) -> None:
-    """Error against stations: T_robot_eih (Park, Tsai) and T_base_eth (the shortcut,
-    the classic way), mm and deg, one line per method and noise (train.curves' panels)."""
+    """Error against stations, a grid of panels (train.curves'): a row for each of
+    T_robot_eih mm and deg (Park, Tsai) and T_base_eth mm and deg (the shortcut, the
+    classic way), a column for each corner noise."""
     import cv2
 
     from train.curves import line_panel
 
     rows = result["rows"]
-    panels = []
-    for unit, k in (("mm", 0), ("deg", 1)):
-        eih, eth = {}, {}
-        for noise in sorted({r["noise_px"] for r in rows}):
-            sub = [r for r in rows if r["noise_px"] == noise]
-            for m in ("park", "tsai"):
-                eih[f"{m} {noise:g} px"] = np.array([r[f"eih_{m}"][k] for r in sub])
-            eth[f"shortcut {noise:g} px"] = np.array([r["eth_shortcut"][k] for r in sub])
-            eth[f"classic {noise:g} px"] = np.array([r["eth_classic_park"][k] for r in sub])
-        n = np.array([r["stations"] for r in sub], float)
-        panels.append(line_panel(f"T_robot_eih, {unit}", n, eih, log=True, xlabel="stations"))
-        panels.append(line_panel(f"T_base_eth, {unit}", n, eth, log=True, xlabel="stations"))
-    image = np.vstack([np.hstack(panels[:2]), np.hstack(panels[2:])])
-    _, buf = cv2.imencode(".png", image)
+    noises = sorted({r["noise_px"] for r in rows})
+    lines = {
+        "T_robot_eih": {"park": "eih_park", "tsai": "eih_tsai"},
+        "T_base_eth": {"shortcut": "eth_shortcut", "classic": "eth_classic_park"},
+    }
+    grid = []
+    for what, keys in lines.items():
+        for unit, k in (("mm", 0), ("deg", 1)):
+            panels = []
+            for noise in noises:
+                sub = [r for r in rows if r["noise_px"] == noise]
+                n = np.array([r["stations"] for r in sub], float)
+                series = {m: np.array([r[key][k] for r in sub]) for m, key in keys.items()}
+                title = f"{what}, {unit}, {noise:g} px"
+                panels.append(line_panel(title, n, series, log=True, xlabel="stations"))
+            grid.append(np.hstack(panels))
+    _, buf = cv2.imencode(".png", np.vstack(grid))
     path.write_bytes(buf.tobytes())
 
 

@@ -434,3 +434,49 @@ def test_a_method_that_finds_too_few_motions_is_refused_not_passed_on():
     tiny = [se3.make_T(se3.Rx(0.001 * k), [0.0, 0.0, 0.0]) for k in range(3)]
     with pytest.raises(HandEyeError, match="too few informative motions"):
         _calibrate_hand_eye(tiny, tiny, "tsai")
+
+
+def _seen_tilted(sheet: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(image, P): a board sheet seen tilted; P maps sheet px to image px."""
+    h, w = sheet.shape
+    src = np.float32([[0, 0], [w, 0], [w, h], [0, h]])
+    dst = np.float32([[60, 40], [w * 0.9 + 60, 70], [w * 0.95 + 40, h * 0.92 + 60], [30, h + 50]])
+    P = cv2.getPerspectiveTransform(src, dst)
+    image = cv2.warpPerspective(sheet, P, (w + 120, h + 120), borderValue=255)
+    return cv2.GaussianBlur(image, (0, 0), 0.8), P
+
+
+def _homography_residual_px(found, H: np.ndarray) -> float:
+    """How far the detected points lie from where H puts their board points: small only
+    if every point was found and named right."""
+    xy = np.c_[found.xyz_mm[:, :2], np.ones(len(found.xyz_mm))] @ H.T
+    return float(np.max(np.linalg.norm(xy[:, :2] / xy[:, 2:] - found.uv_px, axis=1)))
+
+
+def test_a_charuco_board_is_found_with_its_corner_ids():
+    board = parse_board("charuco:7x5:30mm:22mm:DICT_5X5_100")
+    ppm = 4.0
+    sheet = board.charuco().generateImage((int(7 * 30 * ppm), int(5 * 30 * ppm)), marginSize=0)
+    image, P = _seen_tilted(sheet)
+    # A square's edge at x mm is the border between sheet pixels: x * ppm - 0.5 in
+    # OpenCV's pixel-centre coordinates.
+    H = P @ np.array([[ppm, 0, -0.5], [0, ppm, -0.5], [0, 0, 1.0]])
+    found = detect(image, board)
+    assert found is not None and len(found.uv_px) == 24
+    assert _homography_residual_px(found, H) < 0.5
+
+
+def test_an_asymmetric_circle_grid_is_found_in_order():
+    board = parse_board("circles:4x11:20mm:asymmetric")
+    ppm, margin = 4.0, 20.0
+    pts = board.object_points()[:, :2]
+    size = (pts.max(axis=0) + 2 * margin) * ppm
+    sheet = np.full((int(size[1]), int(size[0])), 255, np.uint8)
+    for x, y in (pts + margin) * ppm:
+        cv2.circle(sheet, (round(x * 16), round(y * 16)), round(5 * ppm * 16), 0, -1,
+                   cv2.LINE_AA, shift=4)  # fmt: skip
+    image, P = _seen_tilted(sheet)
+    H = P @ np.array([[ppm, 0, margin * ppm], [0, ppm, margin * ppm], [0, 0, 1.0]])
+    found = detect(image, board)
+    assert found is not None and len(found.uv_px) == 44
+    assert _homography_residual_px(found, H) < 0.5
