@@ -181,7 +181,7 @@ def test_no_torn_read_over_100000_cycles_with_the_writer_in_another_process(name
     assert writer.exitcode == 0
 
 
-def _reachable_slots(robot, update, n=3):
+def _reachable_slots(robot, n=3):
     out = []
     for k in range(n):
         q = robot.home_rad + np.radians([10.0 * (k + 1), -5.0, 5.0, 0.0, 10.0, 0.0])
@@ -200,11 +200,11 @@ def test_the_simulated_controller_visits_each_new_target_in_order(name):
     with LinkWriter(name) as w, LinkReader(name) as r:
         sim = RobotSim(r, robot, cycle_s=0.004, joint_speed_deg_s=100.0, stale_s=10.0,
                        on_event=events.append)  # fmt: skip
-        w.publish(_reachable_slots(robot, 1))
+        w.publish(_reachable_slots(robot))
         t0 = time.monotonic()
         for i in range(100):  # 0.4 s of cycles on a simulated clock
             sim.step(t0 + i * 0.004)
-        w.publish(_reachable_slots(robot, 2)[:1])  # the next unit
+        w.publish(_reachable_slots(robot)[:1])  # the next unit
         for i in range(100, 200):
             sim.step(t0 + i * 0.004)
     # Each move turns its largest joint by 10 deg: 0.1 s at 100 deg/s, 25 cycles.
@@ -235,3 +235,31 @@ def test_the_controller_refuses_what_its_arm_cannot_take_and_notices_a_stale_wri
         w.beat()
         sim.step(time.monotonic())
         assert events[-1] == {"event": "writer back"}
+
+
+def test_the_line_publishes_located_units_and_the_controller_reaches_their_targets(name):
+    from inference.line import Unit, run_line
+    from mixline.cell import Cell
+
+    robot = Cell.load().robot
+
+    def locate(unit):
+        if unit.name == "empty":
+            return {"located": False, "reason": "no unit", "product": None, "targets": []}
+        targets = [
+            {"name": s.target, "T_base_robot": s.T_base_robot.tolist(),
+             "joints_deg": np.degrees(s.joints_rad).tolist(), "reachable": True}
+            for s in _reachable_slots(robot, n=2)
+        ]  # fmt: skip
+        targets.append({"name": "far", "T_base_robot": np.eye(4).tolist(), "joints_deg": None,
+                        "reachable": False})  # fmt: skip
+        return {"located": True, "reason": "", "product": "p", "targets": targets}
+
+    units = [Unit("a", np.zeros((4, 4))), Unit("empty", np.zeros((4, 4))), Unit("b", None)]
+    records = []
+    summary = run_line(units, locate, name, cycle_s=0.002, timeout_s=20, on_result=records.append)
+    assert [r["published"] for r in records] == [["t0", "t1"], [], ["t0", "t1"]]
+    assert [r["arrived"] for r in records] == [["t0", "t1"], [], ["t0", "t1"]]
+    assert summary["units"] == 3 and summary["located"] == 2
+    assert summary["targets_published"] == 4 and summary["targets_arrived"] == 4
+    assert summary["controller"]["cycles"] > 0 and summary["controller"]["refused"] == 0
