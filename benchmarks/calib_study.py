@@ -76,9 +76,7 @@ def _worst(errors: list[tuple[float, float]]) -> list[float]:
 
 
 def print_table(result: dict) -> None:
-    keys = [
-        k for k in result["rows"][0] if k not in ("stations", "noise_px", "refused", "worst")
-    ]
+    keys = [k for k in result["rows"][0] if k not in ("stations", "noise_px", "refused", "worst")]
     print("median error, mm / deg, over", result["trials"], "trials")
     print("stations noise " + " ".join(f"{k:>18}" for k in keys) + " refused")
     for row in result["rows"]:

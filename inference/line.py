@@ -14,11 +14,11 @@ import queue
 import threading
 import time
 from collections.abc import Callable, Iterable, Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
-from inference.robot_link import LinkReader, LinkWriter, slots_from_location
+from inference.robot_link import LinkError, LinkReader, LinkWriter, slots_from_location
 
 #: How often the writer beats, s.
 BEAT_S = 0.05
@@ -26,21 +26,26 @@ BEAT_S = 0.05
 
 @dataclass
 class Unit:
-    """One guidance image and what the line knows of it: a name, and the product type
-    (as the light screen tells it) or None to let the top plate tell it."""
+    """One guidance image and what the line knows of it: a name, the product type (as
+    the light screen tells it) or None to let the top plate tell it, and the image's
+    time (Unix s; published with the targets)."""
 
     name: str
     image: np.ndarray
     product: str | None = None
+    time_s: float = field(default_factory=time.time)  # when the image was taken
 
 
-def _controller(link: str, cycle_s: float, events, stop, seed: int) -> None:
-    """The controller process: RobotSim until stop, its events and summary to events."""
+def _controller(link: str, cell_path, cycle_s: float, events, stop, seed: int) -> None:
+    """The controller process: RobotSim (the arm of the cell at cell_path) until stop,
+    its events and summary to events."""
     from inference.robot_sim import RobotSim
     from mixline.cell import Cell
 
+    robot = Cell.load(cell_path).robot if cell_path else Cell.load().robot
     with LinkReader(link) as reader:
-        sim = RobotSim(reader, Cell.load().robot, cycle_s=cycle_s, seed=seed, on_event=events.put)
+        sim = RobotSim(reader, robot, cycle_s=cycle_s, seed=seed, on_event=events.put)
+        events.put({"event": "ready"})
         start = time.monotonic()
         sim.run(stop=stop.is_set)
         events.put(
@@ -70,10 +75,13 @@ def run_line(
     timeout_s: float = 10.0,
     seed: int = 0,
     on_result: Callable[[dict], None] | None = None,
+    cell_path=None,
 ) -> dict:
     """Every unit through the line (module docstring); on_result gets each unit's
-    record. Returns the summary: units, located, published targets, arrivals, the
-    controller's cycles and jitter."""
+    record. cell_path: the cell config whose arm the controller has (default: the
+    bundled one; give the locator's). Returns the summary: units, located, published
+    targets, arrivals, the controller's cycles and jitter. LinkError when the
+    controller does not start or dies."""
     ctx = mp.get_context("spawn")
     events, stop = ctx.Queue(), ctx.Event()
     records = []
@@ -89,12 +97,15 @@ def run_line(
         beater = threading.Thread(target=beat, daemon=True)
         beater.start()
         controller = ctx.Process(
-            target=_controller, args=(link, cycle_s, events, stop, seed), daemon=True
+            target=_controller, args=(link, cell_path, cycle_s, events, stop, seed), daemon=True
         )
         controller.start()
         summary: dict = {}
         try:
+            _await_ready(events, controller)
             for unit in units:
+                if not controller.is_alive():
+                    raise LinkError(f"the controller died (exit code {controller.exitcode})")
                 t0 = time.perf_counter()
                 result = locate(unit)
                 locate_ms = 1000 * (time.perf_counter() - t0)
@@ -110,7 +121,7 @@ def run_line(
                 }
                 if slots:
                     with lock:
-                        update = writer.publish(slots)
+                        update = writer.publish(slots, timestamp_s=unit.time_s)
                     record["update"] = update
                     record["arrived"], record["refused"], record["arrival_s"] = _await_arrivals(
                         events, update, len(slots), timeout_s
@@ -120,6 +131,7 @@ def run_line(
                     on_result(record)
         finally:
             beating.set()
+            beater.join()  # no beat may run while the area is closed
             stop.set()
             deadline = time.monotonic() + 10
             while time.monotonic() < deadline:
@@ -142,6 +154,20 @@ def run_line(
         "targets_arrived": arrived,
         "controller": {k: v for k, v in summary.items() if k != "event"},
     }
+
+
+def _await_ready(events, controller, timeout_s: float = 60.0) -> None:
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < timeout_s:
+        try:
+            if events.get(timeout=0.2).get("event") == "ready":
+                return
+        except queue.Empty:
+            if not controller.is_alive():
+                raise LinkError(
+                    f"the controller did not start (exit code {controller.exitcode})"
+                ) from None
+    raise LinkError(f"the controller was not ready within {timeout_s:g} s")
 
 
 def _await_arrivals(

@@ -158,11 +158,11 @@ class LinkWriter:
         self.beat()
 
     def _begin(self) -> None:
-        self._seq += 1  # odd: readers keep off
+        self._seq = self._seq + 1 | 1  # odd: readers keep off
         _SEQ.pack_into(self._buf, _SEQ_AT, self._seq)
 
     def _end(self) -> None:
-        self._seq += 1  # even: the area is whole again
+        self._seq = self._seq + 1 & ~1  # even: the area is whole again
         _SEQ.pack_into(self._buf, _SEQ_AT, self._seq)
 
     def _pack_body(self) -> None:
@@ -207,16 +207,22 @@ class LinkWriter:
                     s.index,
                 )
             )
+        stamp = time.time() if timestamp_s is None else float(timestamp_s)
+        if not np.isfinite(stamp):
+            raise LinkError(f"the timestamp must be finite, got {timestamp_s!r}")
+        # Everything that can fail is done: from here the update cannot stop halfway.
         self._begin()
-        for k, raw in enumerate(packed):
-            at = HEADER_SIZE + k * SLOT_SIZE
-            self._buf[at : at + SLOT_SIZE] = raw
-        self._update += 1
-        self._heartbeat += 1
-        self._timestamp = time.time() if timestamp_s is None else float(timestamp_s)
-        self._count = len(packed)
-        self._pack_body()
-        self._end()
+        try:
+            for k, raw in enumerate(packed):
+                at = HEADER_SIZE + k * SLOT_SIZE
+                self._buf[at : at + SLOT_SIZE] = raw
+            self._update += 1
+            self._heartbeat += 1
+            self._timestamp = stamp
+            self._count = len(packed)
+            self._pack_body()
+        finally:
+            self._end()
         return self._update
 
     def close(self) -> None:
@@ -265,6 +271,8 @@ class LinkReader:
             self._shm = _attach(name)
         except FileNotFoundError:
             raise LinkError(f"no shared memory {name!r}: is the writer running?") from None
+        except ValueError:  # caught between the writer's create and its sizing
+            raise LinkError(f"shared memory {name!r} is being made: try again") from None
         buf = self._shm.buf
         if len(buf) < HEADER_SIZE:
             self.close()
@@ -280,6 +288,9 @@ class LinkReader:
                 f"({header_size}-byte header, {slot_size}-byte slots); this reader reads "
                 f"version {VERSION}"
             )
+        if len(buf) < HEADER_SIZE + slot_count * SLOT_SIZE:
+            self.close()
+            raise LinkError(f"shared memory {name!r} is smaller than its header says")
         self.name, self.slot_count = name, slot_count
         self._buf = buf
         self.retries = 0  # tries that found the writer busy, over the reader's life

@@ -2,10 +2,11 @@
 
 It runs a fixed cycle: every ``cycle_s`` it reads the area (never waiting), and when a
 new update appears it takes that unit's targets in their visiting order. For each it
-checks the sent joints: within its limits, and putting the flange at the sent pose by
-its own forward kinematics (a slot that fails is refused, not moved to). It "moves"
-there in the time its slowest joint needs at ``joint_speed_deg_s``, and reports the
-arrival with the flange pose reached: the target off by the arm's repeatability. A
+solves its own IK of the sent pose, seeded with the sent joints: a pose out of reach,
+or a solution that is not the joints sent, is refused, not moved to. It "moves" there
+in the time its slowest joint needs at ``joint_speed_deg_s``, and reports the arrival
+with the flange pose reached: the target off by the arm's repeatability (ISO 9283's
+RP, as a per-axis Gaussian: mixline.robot.repeatability_sigma_mm). A
 writer whose heartbeat is older than ``stale_s`` is reported stale (once, and again
 when it comes back). The cycle is kept by absolute deadlines, whatever the writer does;
 how late each cycle starts (its jitter) is measured.
@@ -14,14 +15,14 @@ how late each cycle starts (its jitter) is measured.
 from __future__ import annotations
 
 import time
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from inference.robot_link import LinkReader, Slot, Snapshot, heartbeat_age_s
-from mixline import se3
-from mixline.robot import Robot
+from mixline.robot import Robot, repeatability_sigma_mm
 
 #: A joint's speed when the cell config gives none, deg/s (a mid-size arm's slower axes).
 JOINT_SPEED_DEG_S = 120.0
@@ -52,32 +53,54 @@ class Arrival:
         }
 
 
+#: Jitter histogram: 10 us bins up to 100 ms, then one bin for anything later.
+JITTER_BIN_S = 1e-5
+JITTER_BINS = 10_000
+#: Arrivals kept in the report (the count has them all).
+KEPT_ARRIVALS = 1000
+
+
 @dataclass
 class SimReport:
-    """What a run did: cycles, busy reads, jitter (s: each cycle's start after its
-    deadline), arrivals, refusals and stale episodes."""
+    """What a run did: cycles, busy reads, overruns, the cycles' jitter (how late each
+    started, s, as a fixed histogram: the report's size does not grow with the run),
+    arrivals (the last KEPT_ARRIVALS, and their count), refusals and stale episodes."""
 
     cycles: int = 0
     busy_reads: int = 0
     overruns: int = 0
-    jitter_s: list[float] = field(default_factory=list)
-    arrivals: list[Arrival] = field(default_factory=list)
-    refused: list[dict] = field(default_factory=list)
+    jitter_counts: np.ndarray = field(default_factory=lambda: np.zeros(JITTER_BINS + 1, np.int64))
+    jitter_max_s: float = 0.0
+    arrivals: deque = field(default_factory=lambda: deque(maxlen=KEPT_ARRIVALS))
+    arrived: int = 0
+    refused: int = 0
     stale_events: int = 0
 
+    def late(self, seconds: float) -> None:
+        """Count one cycle that started ``seconds`` after its deadline."""
+        self.jitter_counts[min(int(seconds / JITTER_BIN_S), JITTER_BINS)] += 1
+        self.jitter_max_s = max(self.jitter_max_s, seconds)
+
+    def jitter_percentile_ms(self, q: float) -> float:
+        """The q-th percentile of the jitter, ms (to the bin's upper edge)."""
+        total = int(self.jitter_counts.sum())
+        if total == 0:
+            return 0.0
+        k = int(np.searchsorted(np.cumsum(self.jitter_counts), q / 100.0 * total))
+        return min((k + 1) * JITTER_BIN_S, self.jitter_max_s) * 1e3
+
     def summary(self) -> dict:
-        j = np.array(self.jitter_s) * 1e3 if self.jitter_s else np.zeros(1)
         return {
             "cycles": self.cycles,
             "busy_reads": self.busy_reads,
             "overruns": self.overruns,
             "jitter_ms": {
-                "p50": float(np.percentile(j, 50)),
-                "p99": float(np.percentile(j, 99)),
-                "max": float(j.max()),
+                "p50": self.jitter_percentile_ms(50),
+                "p99": self.jitter_percentile_ms(99),
+                "max": self.jitter_max_s * 1e3,
             },
-            "arrived": len(self.arrivals),
-            "refused": len(self.refused),
+            "arrived": self.arrived,
+            "refused": self.refused,
             "stale_events": self.stale_events,
         }
 
@@ -106,7 +129,8 @@ class RobotSim:
         self.q = robot.home_rad.copy()
         self._seen_update = 0
         self._queue: list[tuple[int, Slot]] = []
-        self._moving: tuple[int, Slot, float, int] | None = None  # update, slot, done at, cycles
+        # update, slot, arrival time, start time (monotonic s)
+        self._moving: tuple[int, Slot, float, float] | None = None
         self._stale = False
         self._last: Snapshot | None = None
 
@@ -130,47 +154,43 @@ class RobotSim:
                 rep.stale_events += stale
                 self.on_event({"event": "writer stale" if stale else "writer back"})
         if self._moving is not None and now_s >= self._moving[2]:
-            self._arrive(*self._moving)
+            self._arrive(*self._moving, now_s)
             self._moving = None
         if self._moving is None and self._queue:
             self._start(*self._queue.pop(0), now_s)
 
     def _start(self, update: int, slot: Slot, now_s: float) -> None:
-        why = self._refusal(slot)
+        q, why = self._joints(slot)
         if why:
             event = {"event": "refused", "update": update, "target": slot.target, "reason": why}
-            self.report.refused.append(event)
+            self.report.refused += 1
             self.on_event(event)
             return
-        move_s = float(np.max(np.abs(slot.joints_rad - self.q)) / self.speed)
-        self.q = slot.joints_rad.copy()
-        self._moving = (update, slot, now_s + move_s, self.report.cycles)
+        move_s = float(np.max(np.abs(q - self.q)) / self.speed)
+        self.q = q
+        self._moving = (update, slot, now_s + move_s, now_s)
 
-    def _refusal(self, slot: Slot) -> str:
-        """Why the arm will not take the slot ("" if it will): its joints outside the
-        limits, or not putting the flange at the sent pose (a corrupt or mixed slot)."""
-        if not self.robot.within_limits(slot.joints_rad):
-            return "the sent joints are beyond the joint limits"
-        d_mm, a_rad = se3.pose_difference(self.robot.fk(slot.joints_rad), slot.T_base_robot)
-        if d_mm > 0.01 or a_rad > 1e-5:
-            return f"the sent joints put the flange {d_mm:.2f} mm from the sent pose"
-        return ""
+    def _joints(self, slot: Slot) -> tuple[np.ndarray, str]:
+        """The arm's own IK of the sent pose, seeded with the sent joints, and "" -- or
+        why it will not go there: the pose out of its reach or joint limits, or its
+        solution not the joints sent (a corrupt or mixed slot)."""
+        ik = self.robot.ik(slot.T_base_robot, slot.joints_rad)
+        if not ik.reachable:
+            return self.q, f"the arm cannot take the pose: {ik.reason}"
+        if np.max(np.abs(ik.joints_rad - slot.joints_rad)) > 1e-3:
+            return self.q, "the sent joints are not the arm's solution for the sent pose"
+        return ik.joints_rad, ""
 
-    def _arrive(self, update: int, slot: Slot, _done: float, started: int) -> None:
-        rep_mm = self.robot.repeatability_mm
+    def _arrive(self, update: int, slot: Slot, _done: float, started_s: float, now_s) -> None:
+        sigma = repeatability_sigma_mm(self.robot.repeatability_mm)
         reached = slot.T_base_robot.copy()
-        reached[:3, 3] += self.rng.normal(0.0, rep_mm, 3)
+        reached[:3, 3] += self.rng.normal(0.0, sigma, 3)
         error = float(np.linalg.norm(reached[:3, 3] - slot.T_base_robot[:3, 3]))
         arrival = Arrival(
-            update,
-            slot.product,
-            slot.target,
-            self.report.cycles,
-            (self.report.cycles - started) * self.cycle_s,
-            error,
-            reached,
+            update, slot.product, slot.target, self.report.cycles, now_s - started_s, error, reached
         )
         self.report.arrivals.append(arrival)
+        self.report.arrived += 1
         self.on_event(arrival.to_json())
 
     def run(
@@ -197,7 +217,7 @@ class RobotSim:
                 time.sleep(deadline - now)
                 now = time.monotonic()
             late = now - deadline
-            self.report.jitter_s.append(late)
+            self.report.late(late)
             self.step(now)
             n += 1
             deadline += self.cycle_s

@@ -41,16 +41,21 @@ from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import HTMLResponse, JSONResponse, PlainTextResponse
 from starlette.exceptions import HTTPException as StarletteHTTPException
+from starlette.requests import ClientDisconnect
 
 from inference.locator import LocateInputError, Locator, image_camera
 from mixline.cell import Cell
 from mixline.config import Catalogue
+from mixline.fileio import json_safe
 from mixline.identify import IdentificationError, identify
 
 #: The largest body taken (a 5 MP 16-bit PNG is about 10 MB).
 MAX_BODY_BYTES = 32 * 1024 * 1024
 #: Requests that may wait for the locator, per worker, beyond the one it runs.
 QUEUE = 4
+#: A body that takes longer than this to arrive is refused (408): a slow client must not
+#: hold a place in the queue.
+BODY_TIMEOUT_S = 30.0
 #: Latency histogram's upper bounds, s.
 LATENCY_BUCKETS_S = (0.025, 0.05, 0.1, 0.25, 0.5, 1.0, 2.5, 5.0, 10.0)
 PAGE = Path(__file__).with_name("operator.html")
@@ -76,24 +81,29 @@ def image_header_size(data: bytes) -> tuple[int, int]:
     if data[:2] == b"\xff\xd8":
         return _jpeg_size(data)
     if data[:2] in (b"P2", b"P5", b"P3", b"P6"):
-        fields = data[2:64].split(maxsplit=2)
-        try:
-            return int(fields[0]), int(fields[1])
-        except (IndexError, ValueError):
-            raise ApiError(400, "a corrupt PGM/PPM: no width and height") from None
+        return _pnm_size(data)
     raise ApiError(400, "not an image: the body must be a PNG, JPEG or PGM file")
 
 
 def _jpeg_size(data: bytes) -> tuple[int, int]:
+    """The first frame header's size; markers may be preceded by 0xFF fill bytes."""
     at = 2
-    while at + 4 <= len(data):
+    while at + 1 < len(data):
         if data[at] != 0xFF:
             break
-        marker = data[at + 1]
-        if marker in (0xD8, 0x01) or 0xD0 <= marker <= 0xD7:  # no length
+        while at + 1 < len(data) and data[at + 1] == 0xFF:  # fill bytes
+            at += 1
+        marker = data[at + 1] if at + 1 < len(data) else None
+        if marker is None or marker in (0xD9, 0xDA):  # end of image, start of scan
+            break
+        if marker == 0x01 or 0xD0 <= marker <= 0xD8:  # no length
             at += 2
             continue
+        if at + 4 > len(data):
+            break
         (length,) = struct.unpack(">H", data[at + 2 : at + 4])
+        if length < 2:
+            break
         # Start of frame (baseline, progressive, ...), not DHT (C4), JPG (C8), DAC (CC).
         if 0xC0 <= marker <= 0xCF and marker not in (0xC4, 0xC8, 0xCC):
             if at + 9 > len(data):
@@ -102,6 +112,19 @@ def _jpeg_size(data: bytes) -> tuple[int, int]:
             return w, h
         at += 2 + length
     raise ApiError(400, "a corrupt JPEG: no frame header")
+
+
+def _pnm_size(data: bytes) -> tuple[int, int]:
+    """Width and height from a PGM/PPM header (comments from # to the line's end)."""
+    tokens: list[bytes] = []
+    for line in data[2:512].splitlines():
+        tokens += line.split(b"#", 1)[0].split()
+        if len(tokens) >= 2:
+            break
+    try:
+        return int(tokens[0]), int(tokens[1])
+    except (IndexError, ValueError):
+        raise ApiError(400, "a corrupt PGM/PPM: no width and height") from None
 
 
 def decode_image(data: bytes) -> np.ndarray:
@@ -261,23 +284,32 @@ def create_app(
     make_service: Callable[[], LocateService],
     max_body_bytes: int = MAX_BODY_BYTES,
     queue: int = QUEUE,
+    body_timeout_s: float = BODY_TIMEOUT_S,
 ):
     """The FastAPI app. make_service runs once, at start-up, in the worker."""
     from contextlib import asynccontextmanager
 
-    state: dict = {"service": None, "ready": False}
+    state: dict = {"service": None, "ready": False, "failed": None, "executor": None}
     metrics = Metrics()
-    executor = ThreadPoolExecutor(max_workers=1, thread_name_prefix="locate")
     slots = {"taken": 0, "limit": 1 + queue}
+
+    def load() -> None:
+        """In the locate thread: the service, then one locate on a blank image."""
+        try:
+            service = make_service()
+            w, h = service.cell.guidance.width_px, service.cell.guidance.height_px
+            service.locator.corners(np.zeros((h, w), np.uint8))  # warm-up
+        except Exception as exc:  # /readyz reports it; no crash
+            state["failed"] = f"{type(exc).__name__}: {exc}"
+            return
+        state["service"], state["ready"] = service, True
 
     @asynccontextmanager
     async def lifespan(_app):
-        loop = asyncio.get_running_loop()
-        service = await loop.run_in_executor(executor, make_service)
-        w, h = service.cell.guidance.width_px, service.cell.guidance.height_px
-        blank = np.zeros((h, w), np.uint8)
-        await loop.run_in_executor(executor, service.locator.corners, blank)  # warm-up
-        state["service"], state["ready"] = service, True
+        # The port opens at once: /healthz answers, /readyz says 503 until loaded.
+        executor = ThreadPoolExecutor(max_workers=1, thread_name_prefix="locate")
+        state["executor"] = executor
+        executor.submit(load)
         yield
         executor.shutdown(wait=False, cancel_futures=True)
 
@@ -309,23 +341,40 @@ def create_app(
     @app.middleware("http")
     async def _observe(request: Request, call_next):
         t0 = time.perf_counter()
-        response = await call_next(request)
-        metrics.observe(request.url.path, response.status_code, time.perf_counter() - t0)
+        try:
+            response = await call_next(request)
+        except Exception as exc:  # counted and answered, never re-raised
+            response = error(500, f"internal error: {type(exc).__name__}: {exc}")
+        # The route's own path, never the raw one: a scan of odd URLs must not grow
+        # the metrics (or write into them).
+        route = request.scope.get("route")
+        label = getattr(route, "path", None) or "other"
+        metrics.observe(label, response.status_code, time.perf_counter() - t0)
         return response
 
     async def read_body(request: Request) -> bytes:
-        length = request.headers.get("content-length")
-        if length is not None and length.isdigit() and int(length) > max_body_bytes:
+        length = request.headers.get("content-length", "")
+        if length.isascii() and length.isdigit() and int(length) > max_body_bytes:
             raise ApiError(413, f"the body is {int(length)} bytes; at most {max_body_bytes}")
-        chunks, size = [], 0
-        async for chunk in request.stream():
-            size += len(chunk)
-            if size > max_body_bytes:
-                raise ApiError(413, f"the body is over {max_body_bytes} bytes")
-            chunks.append(chunk)
+        chunks = []
+
+        async def collect() -> None:
+            size = 0
+            async for chunk in request.stream():
+                size += len(chunk)
+                if size > max_body_bytes:
+                    raise ApiError(413, f"the body is over {max_body_bytes} bytes")
+                chunks.append(chunk)
+
+        try:
+            await asyncio.wait_for(collect(), body_timeout_s)
+        except asyncio.TimeoutError:
+            raise ApiError(408, f"the body took over {body_timeout_s:g} s to arrive") from None
+        except ClientDisconnect:
+            raise ApiError(400, "the client went away before the body arrived") from None
         data = b"".join(chunks)
-        ctype = request.headers.get("content-type", "")
-        if not ctype.startswith("multipart/form-data"):
+        ctype = request.headers.get("content-type", "").split(";")[0].strip().lower()
+        if ctype != "multipart/form-data":
             return data
         return await _multipart_image(request, data, max_body_bytes)
 
@@ -337,27 +386,30 @@ def create_app(
         overlay: bool = False,
     ):
         if not state["ready"]:
-            raise ApiError(503, "the model is not loaded yet")
+            raise ApiError(503, _not_ready(state))
         if slots["taken"] >= slots["limit"]:
             raise ApiError(503, f"busy: {slots['taken']} requests in hand; try again shortly")
         slots["taken"] += 1
+        job = None
         try:
             data = await read_body(request)
-            loop = asyncio.get_running_loop()
             service: LocateService = state["service"]
-            out = await loop.run_in_executor(
-                executor, service.locate, data, product, light_screen_mm, overlay
-            )
+            job = state["executor"].submit(service.locate, data, product, light_screen_mm, overlay)
+            # The place is given back when the locate itself ends, even if this
+            # request is cancelled meanwhile (the thread goes on with it).
+            job.add_done_callback(lambda _f: slots.__setitem__("taken", slots["taken"] - 1))
+            out = await asyncio.wrap_future(job)
         finally:
-            slots["taken"] -= 1
+            if job is None:
+                slots["taken"] -= 1
         metrics.result(out["located"])
-        return out
+        return JSONResponse(json_safe(out))
 
     @app.get("/v1/products")
     async def products():
         service: LocateService | None = state["service"]
         if service is None:
-            raise ApiError(503, "the model is not loaded yet")
+            raise ApiError(503, _not_ready(state))
         return [
             {"name": p.name, "width_mm": p.width_mm, "height_mm": p.height_mm}
             for p in service.catalogue.products
@@ -370,7 +422,7 @@ def create_app(
     @app.get("/readyz")
     async def readyz():
         if not state["ready"]:
-            return error(503, "the model is not loaded yet")
+            return error(503, _not_ready(state))
         return {"status": "ready", "pid": os.getpid()}
 
     @app.get("/metrics")
@@ -382,6 +434,12 @@ def create_app(
         return HTMLResponse(PAGE.read_text())
 
     return app
+
+
+def _not_ready(state: dict) -> str:
+    if state["failed"]:
+        return f"the model failed to load: {state['failed']}"
+    return "the model is not loaded yet"
 
 
 async def _multipart_image(request, data: bytes, max_bytes: int) -> bytes:
@@ -401,10 +459,13 @@ async def _multipart_image(request, data: bytes, max_bytes: int) -> bytes:
         )
     except Exception as exc:  # the parser's errors are not one class across versions
         raise ApiError(400, f"a malformed multipart body: {exc}") from None
-    upload = form.get("image")
-    if upload is None or isinstance(upload, str):
-        raise ApiError(400, "the multipart body needs a file field named 'image'")
-    return await upload.read()
+    try:
+        upload = form.get("image")
+        if upload is None or isinstance(upload, str):
+            raise ApiError(400, "the multipart body needs a file field named 'image'")
+        return await upload.read()
+    finally:
+        await form.close()
 
 
 def app_factory():

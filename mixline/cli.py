@@ -33,7 +33,7 @@ from inference.robot_sim import JOINT_SPEED_DEG_S
 from mixline import se3
 from mixline.cell import Cell, T_belt_object_on_belt, product_targets
 from mixline.config import CONFIG_DIR, Catalogue, load_catalogue
-from mixline.fileio import read_image
+from mixline.fileio import json_safe, read_image
 from mixline.identify import check_distinguishable, identify
 from mixline.yamlio import ConfigError
 
@@ -105,26 +105,9 @@ def _pose_from_json(data: Any, key: str, what: str) -> np.ndarray:
 # -- output -----------------------------------------------------------------------------
 
 
-def _clean(value: Any) -> Any:
-    if isinstance(value, np.ndarray):
-        return _clean(value.tolist())
-    if isinstance(value, (list, tuple)):
-        return [_clean(v) for v in value]
-    if isinstance(value, dict):
-        return {k: _clean(v) for k, v in value.items()}
-    if isinstance(value, (float, np.floating)):
-        if not np.isfinite(value):
-            return None  # NaN and infinities are not JSON
-        v = round(float(value), 12)  # drops 1e-17 noise, keeps FK -> IK round trips exact
-        return 0.0 if v == 0 else v
-    if isinstance(value, np.bool_):
-        return bool(value)
-    return value
-
-
 def _dumps(obj: Any) -> str:
     """JSON with number lists on one line each (4x4 matrices read as rows)."""
-    text = json.dumps(_clean(obj), indent=2)
+    text = json.dumps(json_safe(obj), indent=2)
     return re.sub(
         r"\[\s+([-0-9.eE,\s]+?)\s+\]", lambda m: "[" + re.sub(r"\s+", " ", m[1]) + "]", text
     )
@@ -689,7 +672,7 @@ def _locate_text(results: list[dict]) -> str:
     """One image: indented JSON; several: one compact JSON object per line."""
     if len(results) == 1:
         return _dumps(results[0])
-    return "\n".join(json.dumps(_clean(r), separators=(",", ":")) for r in results)
+    return "\n".join(json.dumps(json_safe(r), separators=(",", ":")) for r in results)
 
 
 def cmd_synth(args: argparse.Namespace) -> dict:
@@ -794,6 +777,7 @@ def cmd_run_line(args: argparse.Namespace, cell: Cell, catalogue: Catalogue) -> 
         cycle_s=args.cycle_ms / 1000.0,
         timeout_s=args.timeout_s,
         on_result=lambda r: print(json.dumps(r), flush=True),
+        cell_path=args.cell,
     )
 
 

@@ -5,6 +5,29 @@ from __future__ import annotations
 import json
 import os
 from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+
+def json_safe(value: Any) -> Any:
+    """value with numpy arrays, scalars and bools as plain Python, NaN and infinities as
+    None (they are not JSON), floats rounded to 12 decimals (drops 1e-17 noise, keeps
+    FK -> IK round trips exact)."""
+    if isinstance(value, np.ndarray):
+        return json_safe(value.tolist())
+    if isinstance(value, (list, tuple)):
+        return [json_safe(v) for v in value]
+    if isinstance(value, dict):
+        return {k: json_safe(v) for k, v in value.items()}
+    if isinstance(value, (float, np.floating)):
+        if not np.isfinite(value):
+            return None
+        v = round(float(value), 12)
+        return 0.0 if v == 0 else v
+    if isinstance(value, np.bool_):
+        return bool(value)
+    return value
 
 
 def atomic_write_bytes(path: Path | str, data: bytes) -> None:

@@ -22,6 +22,14 @@ HALF_PI = np.pi / 2
 _ANGLE_ATOL = 1e-9
 
 
+def repeatability_sigma_mm(repeatability_mm: float) -> float:
+    """The per-axis standard deviation of an arm's return to a taught pose, mm, from
+    its ISO 9283 pose repeatability RP = mean + 3 std of the distance to the mean pose.
+    For an isotropic Gaussian of sigma per axis the distance has mean 1.596 sigma and
+    std 0.673 sigma, so RP = 3.615 sigma."""
+    return repeatability_mm / 3.615
+
+
 class UnsupportedArmError(ValueError):
     """The D-H table is not of the shape the closed-form IK solves (checked on construction)."""
 

@@ -108,7 +108,8 @@ def test_only_reachable_checked_targets_are_sent(name):
         with pytest.raises(LinkError, match="non-finite"):
             w.publish([Slot("p", "t", np.full((4, 4), np.nan), np.zeros(6),
                             REACHABLE | CHECKED, 0)])  # fmt: skip
-        assert LinkReader(name).read().update == 0  # nothing half-published
+        with LinkReader(name) as r:
+            assert r.read().update == 0  # nothing half-published
 
 
 def test_slots_come_only_from_a_located_result_and_its_reachable_targets():
@@ -213,7 +214,7 @@ def test_the_simulated_controller_visits_each_new_target_in_order(name):
                                                             (2, "t0")]  # fmt: skip
     assert all(abs(e["move_s"] - 0.1) <= 0.0041 for e in arrived[:3]), arrived
     assert all(e["error_mm"] < 10 * robot.repeatability_mm for e in arrived)
-    assert sim.report.refused == [] and sim.report.busy_reads == 0
+    assert sim.report.refused == 0 and sim.report.busy_reads == 0
 
 
 def test_the_controller_refuses_what_its_arm_cannot_take_and_notices_a_stale_writer(name):
@@ -225,11 +226,16 @@ def test_the_controller_refuses_what_its_arm_cannot_take_and_notices_a_stale_wri
     with LinkWriter(name) as w, LinkReader(name) as r:
         sim = RobotSim(r, robot, stale_s=0.5, on_event=events.append)
         far = np.eye(4)
-        far[:3, 3] = [5000.0, 0.0, 0.0]  # not where the sent joints (all 0) put the flange
+        far[:3, 3] = [5000.0, 0.0, 0.0]  # beyond the arm's reach
         w.publish([Slot("p", "far", far, np.zeros(6), REACHABLE | CHECKED, 0)])
         now = time.monotonic()
         sim.step(now)
-        assert events[0]["event"] == "refused" and "from the sent pose" in events[0]["reason"]
+        assert events[0]["event"] == "refused" and "cannot take the pose" in events[0]["reason"]
+        near = _reachable_slots(robot, n=1)[0]
+        wrong = Slot("p", "mixed", near.T_base_robot, near.joints_rad + 0.1, REACHABLE | CHECKED, 0)
+        w.publish([wrong])  # joints that are not the arm's solution for the pose
+        sim.step(now)
+        assert events[1]["event"] == "refused" and "not the arm's solution" in events[1]["reason"]
         sim.step(now + 0.6)  # no beat for 0.6 s
         assert events[-1] == {"event": "writer stale"} and sim.report.stale_events == 1
         w.beat()
@@ -263,3 +269,14 @@ def test_the_line_publishes_located_units_and_the_controller_reaches_their_targe
     assert summary["units"] == 3 and summary["located"] == 2
     assert summary["targets_published"] == 4 and summary["targets_arrived"] == 4
     assert summary["controller"]["cycles"] > 0 and summary["controller"]["refused"] == 0
+
+
+def test_a_publish_that_fails_leaves_the_area_whole_and_readable(name):
+    with LinkWriter(name) as w, LinkReader(name) as r:
+        w.publish(_slots(1, 1 + 1 % 5))
+        with pytest.raises((LinkError, ValueError)):
+            w.publish(_slots(2, 2), timestamp_s="soon")
+        snap = r.read()
+        assert snap is not None and snap.update == 1 and _consistent(snap)
+        w.publish(_slots(2, 1 + 2 % 5))
+        assert r.read().update == 2 and r.read().seq % 2 == 0

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import struct
 import threading
 
 import cv2
@@ -53,18 +54,37 @@ def parts():
     return cell, catalogue
 
 
+class _Started:
+    """A TestClient entered and waited on until /readyz (the model loads after the
+    port opens)."""
+
+    def __init__(self, client):
+        self.client = client
+
+    def __enter__(self):
+        self.client.__enter__()
+        for _ in range(600):
+            if self.client.get("/readyz").status_code == 200:
+                return self.client
+            threading.Event().wait(0.05)
+        raise AssertionError("the service was not ready within 30 s")
+
+    def __exit__(self, *exc):
+        return self.client.__exit__(*exc)
+
+
 def _client(parts, **kwargs):
     cell, catalogue = parts
     net = SlowNetwork()
     service = LocateService(cell, catalogue, Locator(cell, net))
     app = create_app(lambda: service, **kwargs)
-    return TestClient(app, raise_server_exceptions=False), net
+    return _Started(TestClient(app, raise_server_exceptions=False)), net
 
 
 @pytest.fixture(scope="module")
 def served(parts):
-    client, _ = _client(parts)
-    with client:
+    started, _ = _client(parts)
+    with started as client:
         yield client
 
 
@@ -75,8 +95,8 @@ def _png(w=W, h=H, value=90) -> bytes:
 
 
 def test_the_routes_answer_and_a_png_is_located_or_says_why(parts):
-    client, _ = _client(parts)
-    with client:
+    started, _ = _client(parts)
+    with started as client:
         assert client.get("/healthz").json()["status"] == "ok"
         assert client.get("/readyz").status_code == 200
         names = [p["name"] for p in client.get("/v1/products").json()]
@@ -98,8 +118,8 @@ def test_the_routes_answer_and_a_png_is_located_or_says_why(parts):
 
 
 def test_a_multipart_upload_with_the_overlay(parts):
-    client, _ = _client(parts)
-    with client:
+    started, _ = _client(parts)
+    with started as client:
         r = client.post(
             "/v1/locate",
             params={"light_screen_mm": _light_screen(parts, "compact-700"), "overlay": "true"},
@@ -140,8 +160,8 @@ def test_bad_input_gets_its_status_and_says_why(served, body, query, status, mes
 
 
 def test_too_large_a_body_is_refused_before_it_is_read(parts):
-    client, _ = _client(parts, max_body_bytes=10_000)
-    with client:
+    started, _ = _client(parts, max_body_bytes=10_000)
+    with started as client:
         r = client.post("/v1/locate", content=b"\x00" * 20_000)
         assert r.status_code == 413 and "at most 10000" in r.json()["error"]
         r = client.post("/v1/locate", files={"image": ("x.png", b"\x00" * 20_000, "image/png")})
@@ -154,8 +174,8 @@ def test_a_multipart_body_without_an_image_field_is_refused(served):
 
 
 def test_requests_beyond_the_queue_get_503_at_once(parts):
-    client, net = _client(parts, queue=0)
-    with client:
+    started, net = _client(parts, queue=0)
+    with started as client:
         net.hold.clear()
         net.entered.clear()
         first: dict = {}
@@ -185,6 +205,18 @@ def test_image_sizes_are_read_from_the_headers():
     assert image_header_size(pgm) == (123, 45)
     with pytest.raises(ApiError, match="not an image"):
         image_header_size(b"GIF89a")
+    # A marker may follow any number of 0xFF fill bytes: the frame is still found.
+    assert image_header_size(jpg[:2] + b"\xff\xff\xff" + jpg[2:]) == (123, 45)
+    assert image_header_size(b"P5\n# made by GIMP\n123 45\n255\n") == (123, 45)
+
+
+def test_a_jpeg_cannot_hide_a_huge_frame_behind_fill_bytes():
+    """FF FF C0 ...: read without skipping the fill byte, "C0 00" would be a segment
+    length that jumps over the real frame header to a made-up one."""
+    real = b"\xff\xc0\x00\x11\x08" + struct.pack(">HH", 4000, 4000)
+    fake = b"\xff\xc0\x00\x11\x08" + struct.pack(">HH", 486, 648)
+    data = b"\xff\xd8\xff" + real + b"\x00" * (0xC000 - 9) + fake
+    assert image_header_size(data) == (4000, 4000)
 
 
 @settings(max_examples=60, deadline=None)
@@ -245,8 +277,15 @@ def test_the_operator_page_uploads_an_image_and_shows_the_overlay(parts, tmp_pat
     options.binary_location = shutil.which("chromium")
     browser = webdriver.Chrome(service=webdriver.ChromeService(chromedriver), options=options)
     try:
+        import httpx
+
         deadline = time.monotonic() + 60
-        while not server.started and time.monotonic() < deadline:
+        while time.monotonic() < deadline:
+            try:
+                if httpx.get(f"http://127.0.0.1:{port}/readyz").status_code == 200:
+                    break
+            except httpx.HTTPError:
+                pass
             time.sleep(0.1)
         browser.get(f"http://127.0.0.1:{port}/")
         wait = WebDriverWait(browser, 60)
@@ -267,3 +306,34 @@ def test_the_operator_page_uploads_an_image_and_shows_the_overlay(parts, tmp_pat
         browser.quit()
         server.should_exit = True
         thread.join(10)
+
+
+def test_metrics_name_routes_not_raw_paths(served):
+    served.get("/no/such/page")
+    served.get("/a%22%7D%201%0Afake_metric%7Bx%3D%22")
+    text = served.get("/metrics").text
+    assert "fake_metric" not in text and "/no/such/page" not in text
+    assert 'route="other",status="404"' in text
+
+
+def test_a_place_in_the_queue_is_given_back_after_a_refused_request(parts):
+    started, _ = _client(parts, queue=0)
+    with started as client:
+        for _ in range(3):  # with one place only, a leak would answer 503 the second time
+            assert client.post("/v1/locate", content=b"not an image").status_code == 400
+        assert client.post("/v1/locate", content=_png()).status_code == 200
+
+
+def test_readyz_says_503_while_loading_and_why_a_load_failed(parts):
+    def broken():
+        raise OSError("no such model file: m.onnx")
+
+    with TestClient(create_app(broken), raise_server_exceptions=False) as client:
+        assert client.get("/healthz").status_code == 200
+        for _ in range(100):
+            r = client.get("/readyz")
+            if "failed" in r.json()["error"]:
+                break
+            threading.Event().wait(0.05)
+        assert r.status_code == 503 and "no such model file" in r.json()["error"]
+        assert client.post("/v1/locate", content=_png()).status_code == 503
