@@ -22,6 +22,8 @@ import subprocess
 import sys
 import threading
 import time
+import urllib.error
+import urllib.request
 from pathlib import Path
 
 import numpy as np
@@ -54,28 +56,33 @@ def _rss_mb(pid: int) -> float:
     return total / 1024
 
 
-def _load(url: str, body: bytes, clients: int, seconds: float, max_requests: int) -> dict:
-    import httpx
+def _status(url: str, body: bytes | None = None, timeout: float = 30.0) -> int:
+    """The HTTP status of a GET (or a POST of body as a PNG); -1 if no answer came."""
+    request = urllib.request.Request(url, data=body, headers={"content-type": "image/png"})
+    try:
+        with urllib.request.urlopen(request, timeout=timeout) as response:
+            response.read()
+            return response.status
+    except urllib.error.HTTPError as exc:
+        return exc.code
+    except OSError:
+        return -1
 
+
+def _load(url: str, body: bytes, clients: int, seconds: float, max_requests: int) -> dict:
     results: list[tuple[int, float]] = []
     lock = threading.Lock()
     stop_at = time.monotonic() + seconds
 
     def client() -> None:
-        with httpx.Client(timeout=30.0) as c:
-            while time.monotonic() < stop_at:
-                with lock:
-                    if len(results) >= max_requests:
-                        return
-                t0 = time.perf_counter()
-                try:
-                    status = c.post(
-                        url, content=body, headers={"content-type": "image/png"}
-                    ).status_code
-                except httpx.HTTPError:
-                    status = -1
-                with lock:
-                    results.append((status, time.perf_counter() - t0))
+        while time.monotonic() < stop_at:
+            with lock:
+                if len(results) >= max_requests:
+                    return
+            t0 = time.perf_counter()
+            status = _status(url, body)
+            with lock:
+                results.append((status, time.perf_counter() - t0))
 
     threads = [threading.Thread(target=client) for _ in range(clients)]
     t0 = time.perf_counter()
@@ -111,8 +118,6 @@ def main() -> None:
     parser.add_argument("--json", type=Path)
     args = parser.parse_args()
 
-    import httpx
-
     if args.image:
         body = args.image.read_bytes()
     else:
@@ -133,11 +138,8 @@ def main() -> None:
     try:
         deadline = time.monotonic() + 120
         while time.monotonic() < deadline:
-            try:
-                if httpx.get(base + "/readyz", timeout=2).status_code == 200:
-                    break
-            except httpx.HTTPError:
-                pass
+            if _status(base + "/readyz", timeout=2) == 200:
+                break
             if server.poll() is not None:
                 raise SystemExit(f"the service exited: {server.stderr.read().decode()[-2000:]}")
             time.sleep(0.5)
@@ -160,7 +162,7 @@ def main() -> None:
             url, body, args.clients * args.overload, args.overload_seconds, args.max_requests
         )
         stop.set()
-        alive = httpx.get(base + "/healthz", timeout=5).status_code == 200
+        alive = _status(base + "/healthz", timeout=5) == 200
         out = {
             "cpu_count": os.cpu_count(),
             "steady": steady,

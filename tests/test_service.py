@@ -277,16 +277,15 @@ def test_the_operator_page_uploads_an_image_and_shows_the_overlay(parts, tmp_pat
     options.binary_location = shutil.which("chromium")
     browser = webdriver.Chrome(service=webdriver.ChromeService(chromedriver), options=options)
     try:
-        import httpx
+        import urllib.request
 
         deadline = time.monotonic() + 60
         while time.monotonic() < deadline:
             try:
-                if httpx.get(f"http://127.0.0.1:{port}/readyz").status_code == 200:
-                    break
-            except httpx.HTTPError:
-                pass
-            time.sleep(0.1)
+                with urllib.request.urlopen(f"http://127.0.0.1:{port}/readyz", timeout=2):
+                    break  # 200: ready (a 503 raises)
+            except OSError:
+                time.sleep(0.1)
         browser.get(f"http://127.0.0.1:{port}/")
         wait = WebDriverWait(browser, 60)
         wait.until(lambda b: len(b.find_elements(By.CSS_SELECTOR, "#product option")) > 1)
