@@ -115,6 +115,9 @@ class OnnxNetwork:
             raise ExportError(f"no ONNX file {path}")
         opts = ort.SessionOptions()
         opts.intra_op_num_threads = threads
+        # Idle threads sleep instead of spinning: the pose and target stages that follow
+        # each run need the same cores.
+        opts.add_session_config_entry("session.intra_op.allow_spinning", "0")
         opts.log_severity_level = 3
         try:
             self.session = ort.InferenceSession(str(path), opts, providers=["CPUExecutionProvider"])
