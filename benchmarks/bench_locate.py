@@ -2,7 +2,7 @@
 
     .venv/bin/python benchmarks/bench_locate.py [--data data/test] [--frames 200]
         [--model models/reference/model.onnx] [--checkpoint models/reference/model.pt]
-        [--paper CKPT] [--threads 4] [--json OUT]
+        [--paper CKPT] [--threads min(4, cores)] [--json OUT]
 
 One run, the same frames (guidance images at the working resolution, 648 x 486) through
 three pipelines that differ only in the network: the default model in onnxruntime,
@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import time
 from pathlib import Path
 
@@ -71,7 +72,9 @@ def main() -> None:
     parser.add_argument("--model", type=Path, default=root / "models/reference/model.onnx")
     parser.add_argument("--checkpoint", type=Path, default=root / "models/reference/model.pt")
     parser.add_argument("--paper", type=Path, help="a checkpoint of the paper's network")
-    parser.add_argument("--threads", type=int, default=4)
+    # The paper's 4 threads, or the cores there are: more threads than cores make
+    # PyTorch's and onnxruntime's pools fight (a matrix product ran 30 times slower).
+    parser.add_argument("--threads", type=int, default=min(4, os.cpu_count() or 1))
     parser.add_argument("--json", type=Path)
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
