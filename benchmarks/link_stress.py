@@ -4,7 +4,7 @@
         [--json OUT]
 
 A writer process publishes updates back to back, every field of each following from
-its update number (tests/test_robot_link.py's scheme); a reader in this process reads
+its update number (inference/link_selftest.py's pattern); a reader in this process reads
 the area on a fixed cycle of ``--cycle-ms`` for ``--cycles`` cycles, checks every copy
 it gets, and reports the torn copies (must be 0), the cycles the writer was busy on
 every try, the updates seen, and the cycle's jitter (how late each cycle started:
@@ -24,40 +24,8 @@ from pathlib import Path
 import numpy as np
 
 from inference import robot_link as rl
-from inference.robot_link import CHECKED, REACHABLE, LinkReader, LinkWriter, Slot
-
-
-def slots(update: int) -> list[Slot]:
-    out = []
-    for k in range(1 + update % 5):
-        T = np.eye(4)
-        T[:3, 3] = [update, update + k, -update]
-        joints = np.full(6, update * 1e-3 + k)
-        out.append(Slot(f"p{update % 7}", f"t{k}-{update}", T, joints, REACHABLE | CHECKED, k))
-    return out
-
-
-def consistent(snap: rl.Snapshot) -> bool:
-    u = snap.update
-    if u == 0:
-        return len(snap.slots) == 0
-    if len(snap.slots) != 1 + u % 5:
-        return False
-    for k, s in enumerate(snap.slots):
-        if s.target != f"t{k}-{u}" or not np.array_equal(s.T_base_robot[:3, 3], [u, u + k, -u]):
-            return False
-        if not np.all(s.joints_rad == u * 1e-3 + k):
-            return False
-    return True
-
-
-def writer(name: str, ready, stop) -> None:
-    with LinkWriter(name, slot_count=8) as w:
-        ready.set()
-        u = 0
-        while not stop.is_set():
-            u += 1
-            w.publish(slots(u))
+from inference.link_selftest import follows_pattern, publish_back_to_back
+from inference.robot_link import LinkReader
 
 
 def unchecked_read(reader: LinkReader) -> rl.Snapshot | None:
@@ -75,7 +43,7 @@ def run(cycles: int, cycle_s: float, checked: bool) -> dict:
     name = f"mixline-stress-{os.getpid()}-{checked}"
     ctx = mp.get_context("fork")
     ready, stop = ctx.Event(), ctx.Event()
-    proc = ctx.Process(target=writer, args=(name, ready, stop), daemon=True)
+    proc = ctx.Process(target=publish_back_to_back, args=(name, ready, stop), daemon=True)
     proc.start()
     ready.wait(10)
     torn = busy = 0
@@ -93,7 +61,7 @@ def run(cycles: int, cycle_s: float, checked: bool) -> dict:
             if snap is None:
                 busy += 1
             else:
-                torn += not consistent(snap)
+                torn += not follows_pattern(snap)
                 seen.add(snap.update)
             deadline += cycle_s
             if now - deadline > cycle_s:  # fell a whole cycle behind: skip ahead

@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from inference import robot_link as rl
+from inference.link_selftest import follows_pattern, pattern_slots, publish_back_to_back
 from inference.robot_link import CHECKED, REACHABLE, LinkError, LinkReader, LinkWriter, Slot
 
 
@@ -19,38 +20,9 @@ def name():
     return f"mixline-test-{os.getpid()}-{time.monotonic_ns()}"
 
 
-def _slots(update: int, n: int) -> list[Slot]:
-    """Slots whose every field follows from the update number: a torn copy mixes two."""
-    out = []
-    for k in range(n):
-        T = np.eye(4)
-        T[:3, 3] = [update, update + k, -update]
-        out.append(
-            Slot(f"p{update % 7}", f"t{k}-{update}", T, np.full(6, update * 1e-3 + k),
-                 REACHABLE | CHECKED, k)
-        )  # fmt: skip
-    return out
-
-
-def _consistent(snap) -> bool:
-    u = snap.update
-    if snap.update == 0:
-        return len(snap.slots) == 0
-    if len(snap.slots) != 1 + u % 5:
-        return False
-    for k, s in enumerate(snap.slots):
-        if s.product != f"p{u % 7}" or s.target != f"t{k}-{u}" or s.index != k:
-            return False
-        if not np.array_equal(s.T_base_robot[:3, 3], [u, u + k, -u]):
-            return False
-        if not np.all(s.joints_rad == u * 1e-3 + k):
-            return False
-    return True
-
-
 def test_the_layout_is_the_documented_one(name):
     with LinkWriter(name, slot_count=4) as w:
-        w.publish(_slots(3, 2), timestamp_s=1234.5)
+        w.publish(pattern_slots(3, 2), timestamp_s=1234.5)
         raw = bytes(w._shm.buf[: rl.HEADER_SIZE + 4 * rl.SLOT_SIZE])
     assert raw[:8] == b"MIXLINK\x00"
     assert struct.unpack_from("<IIII", raw, 8) == (1, 4, 256, 128)
@@ -72,7 +44,7 @@ def test_a_reader_sees_each_update_whole_and_the_heartbeat(name):
     with LinkWriter(name, slot_count=8) as w, LinkReader(name) as r:
         first = r.read()
         assert first.update == 0 and first.slots == () and first.heartbeat == 1
-        w.publish(_slots(7, 3), timestamp_s=99.0)
+        w.publish(pattern_slots(7, 3), timestamp_s=99.0)
         snap = r.read()
         assert snap.update == 1 and snap.timestamp_s == 99.0 and len(snap.slots) == 3
         assert snap.slots[2].target == "t2-7" and snap.slots[2].T_base_robot[1, 3] == 9.0
@@ -97,12 +69,12 @@ def test_a_reader_never_waits_on_a_writer_caught_mid_update(name):
 
 def test_only_reachable_checked_targets_are_sent(name):
     with LinkWriter(name, slot_count=2) as w:
-        bad = _slots(1, 1)[0]
+        bad = pattern_slots(1, 1)[0]
         with pytest.raises(LinkError, match="not reachable and checked"):
             w.publish([Slot(bad.product, bad.target, bad.T_base_robot, bad.joints_rad,
                             REACHABLE, 0)])  # fmt: skip
         with pytest.raises(LinkError, match="holds 2"):
-            w.publish(_slots(4, 3))
+            w.publish(pattern_slots(4, 3))
         with pytest.raises(LinkError, match="longer than 32 bytes"):
             w.publish([Slot("x" * 33, "t", np.eye(4), np.zeros(6), REACHABLE | CHECKED, 0)])
         with pytest.raises(LinkError, match="non-finite"):
@@ -145,21 +117,10 @@ def test_opening_what_is_not_a_link_is_refused(name):
         other.unlink()
 
 
-def _write_forever(name: str, ready, stop) -> None:
-    with LinkWriter(name, slot_count=8) as w:
-        ready.set()
-        u = 0
-        while not stop.is_set():
-            u += 1
-            w.publish(_slots(u, 1 + u % 5))
-            if u % 50 == 0:
-                w.beat()
-
-
 def test_no_torn_read_over_100000_cycles_with_the_writer_in_another_process(name):
     ctx = mp.get_context("fork")
     ready, stop = ctx.Event(), ctx.Event()
-    writer = ctx.Process(target=_write_forever, args=(name, ready, stop), daemon=True)
+    writer = ctx.Process(target=publish_back_to_back, args=(name, ready, stop, 50), daemon=True)
     writer.start()
     try:
         assert ready.wait(10)
@@ -171,7 +132,7 @@ def test_no_torn_read_over_100000_cycles_with_the_writer_in_another_process(name
                 if snap is None:
                     busy += 1
                     continue
-                torn += not _consistent(snap)
+                torn += not follows_pattern(snap)
                 updates.add(snap.update)
         print(f"100000 reads: {len(updates)} updates seen, {busy} busy, {r.retries} retries")
         assert torn == 0
@@ -273,10 +234,10 @@ def test_the_line_publishes_located_units_and_the_controller_reaches_their_targe
 
 def test_a_publish_that_fails_leaves_the_area_whole_and_readable(name):
     with LinkWriter(name) as w, LinkReader(name) as r:
-        w.publish(_slots(1, 1 + 1 % 5))
+        w.publish(pattern_slots(1))
         with pytest.raises((LinkError, ValueError)):
-            w.publish(_slots(2, 2), timestamp_s="soon")
+            w.publish(pattern_slots(2, 2), timestamp_s="soon")
         snap = r.read()
-        assert snap is not None and snap.update == 1 and _consistent(snap)
-        w.publish(_slots(2, 1 + 2 % 5))
+        assert snap is not None and snap.update == 1 and follows_pattern(snap)
+        w.publish(pattern_slots(2))
         assert r.read().update == 2 and r.read().seq % 2 == 0
