@@ -94,6 +94,7 @@ def focal_loss(
     beta: float = 4.0,
     n_pos: torch.Tensor | float | None = None,
     eps: float = 1e-6,
+    positive_weight: float = 1.0,
 ) -> torch.Tensor:
     """CornerNet's focal loss, normalised by the number of positives (cell.md; the
     paper's printed positive term has a typo: it is (1 - p)^alpha log p).
@@ -102,7 +103,8 @@ def focal_loss(
     n_pos: the count to normalise by (default: the positive cells here). CornerLoss
     passes the number of corners (CornerNet's N, the objects), which is the same with
     one positive cell per corner; pass the count over all processes when training
-    data-parallel, so the loss is that of the whole batch.
+    data-parallel, so the loss is that of the whole batch. positive_weight scales the
+    positive term (1: CornerNet's loss).
     """
     p = pred.clamp(eps, 1 - eps)
     pos = target == 1
@@ -110,7 +112,9 @@ def focal_loss(
     neg_term = torch.log(1 - p) * p**alpha * (1 - target) ** beta * (~pos)
     if n_pos is None:
         n_pos = pos.sum()
-    return -(pos_term.sum() + neg_term.sum()) / torch.clamp(torch.as_tensor(n_pos), min=1)
+    return -(positive_weight * pos_term.sum() + neg_term.sum()) / torch.clamp(
+        torch.as_tensor(n_pos), min=1
+    )
 
 
 def offset_loss(
@@ -151,6 +155,7 @@ class CornerLoss(nn.Module):
         alpha: float = 2.0,
         beta: float = 4.0,
         positives: str = "nearest",
+        positive_weight: float = 1.0,
     ) -> None:
         super().__init__()
         if positives not in POSITIVES:
@@ -158,6 +163,7 @@ class CornerLoss(nn.Module):
         self.sigma_cells, self.offset_weight = sigma_cells, offset_weight
         self.positives = positives
         self.alpha, self.beta = alpha, beta
+        self.positive_weight = positive_weight
 
     def forward(
         self, out: dict, keypoints: torch.Tensor, n_pos: torch.Tensor | float | None = None
@@ -168,7 +174,11 @@ class CornerLoss(nn.Module):
         )
         if n_pos is None:
             n_pos = valid.any(dim=-1).sum()  # the corners, however many cells each has
-        losses = {"focal": focal_loss(heat, target, self.alpha, self.beta, n_pos)}
+        losses = {
+            "focal": focal_loss(
+                heat, target, self.alpha, self.beta, n_pos, positive_weight=self.positive_weight
+            )
+        }
         total = losses["focal"]
         if out.get("offsets") is not None:
             losses["offset"] = offset_loss(out["offsets"], cells, off_target, valid, n_pos)

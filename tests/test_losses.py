@@ -24,6 +24,15 @@ def test_focal_loss_matches_hand_computation():
     )
 
 
+def test_positive_weight_scales_only_the_positive_term():
+    pred = torch.tensor([0.7, 0.3]).view(1, 1, 1, 2)
+    target = torch.tensor([1.0, 0.0]).view(1, 1, 1, 2)
+    pos = math.log(0.7) * 0.3**2
+    neg = math.log(0.7) * 0.3**2  # log(1 - 0.3) 0.3^2 (1 - 0)^4
+    got = focal_loss(pred, target, positive_weight=3.0).item()
+    assert got == pytest.approx(-(3 * pos + neg), rel=1e-5)
+
+
 def test_focal_loss_gradients_are_right():
     torch.manual_seed(0)
     pred = torch.rand(1, 2, 3, 4, dtype=torch.float64).clamp(0.05, 0.95).requires_grad_()

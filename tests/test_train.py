@@ -112,6 +112,31 @@ def test_runs_are_not_overwritten_or_resumed_with_another_config(tiny, tmp_path,
     assert err[-1].startswith("train: error: cannot read checkpoint")
 
 
+def test_a_run_starts_from_another_runs_weights(tiny, tmp_path, capsys):
+    first = tmp_path / "first"
+    train(_cfg(tiny, first, epochs=2))
+    before = torch.load(first / "last.pt", weights_only=True)["model"]
+    # Fine-tuning: epoch 1 of a new run, whose first step starts from those weights, so
+    # its loss before training (one step at lr ~0) is the first run's, not a fresh net's.
+    tuned = tmp_path / "tuned"
+    train(_cfg(tiny, tuned, epochs=1, lr=1e-9), init=first / "last.pt")
+    after = torch.load(tuned / "last.pt", weights_only=True)
+    assert after["epoch"] == 0 and [r["epoch"] for r in _rows(tuned)] == ["1"]
+    assert all(
+        torch.allclose(before[k].float(), after["model"][k].float(), atol=1e-6) for k in before
+    )
+    fresh = tmp_path / "fresh"
+    train(_cfg(tiny, fresh, epochs=1, lr=1e-9))
+    assert float(_rows(tuned)[0]["val_loss"]) < float(_rows(fresh)[0]["val_loss"])
+    # Another network, or both --init and --resume, are refused with the reason.
+    with pytest.raises(TrainError, match="holds model"):
+        train(
+            _cfg(tiny, tmp_path / "w", model={"name": "fast", "width": 12}), init=first / "last.pt"
+        )
+    with pytest.raises(TrainError, match="--init"):
+        train(_cfg(tiny, tuned, epochs=2), resume=True, init=first / "last.pt")
+
+
 def test_a_fixed_seed_gives_a_repeatable_run(tiny, tmp_path):
     a, b = tmp_path / "a", tmp_path / "b"
     train(_cfg(tiny, a, epochs=1))

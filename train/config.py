@@ -63,6 +63,10 @@ class TargetConfig(Strict):
     #: The positives (target 1) of a corner: "nearest", the cell it lies in (CornerNet's,
     #: the paper's), or "around", the 2 x 2 cells around it (models.losses.POSITIVES).
     positives: Positives = "nearest"
+    #: Weight of the focal loss's positive term against its negative one (CornerNet: 1).
+    #: Above 1 it lifts the peaks (fewer corners under the 0.8 threshold) at the cost of
+    #: more peaks where a corner is hidden.
+    positive_weight: Positive = 1.0
 
 
 class OptimConfig(Strict):

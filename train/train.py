@@ -1,6 +1,7 @@
 """Train the corner network.
 
     python train/train.py --config configs/train.yaml [section.key=value ...] [--resume]
+    python train/train.py ... --init models/reference/model.pt   (fine-tune from weights)
 
 Renders the synthetic datasets the config names if they are not there yet (`mixline
 synth`, resumable), then trains with Adam, halving the learning rate when the
@@ -93,6 +94,20 @@ def load_checkpoint_state(path: Path) -> dict:
         raise TrainError(f"cannot read checkpoint {path} ({type(exc).__name__})") from None
 
 
+def load_init_weights(model: torch.nn.Module, path: Path, cfg: TrainConfig) -> None:
+    """Load the weights of checkpoint ``path`` into ``model`` (built by ``cfg``);
+    TrainError if it holds another network (name or width) or no weights."""
+    ckpt = load_checkpoint_state(path)
+    saved = ckpt.get("config", {}).get("model", {}) if isinstance(ckpt, dict) else {}
+    want = cfg.model.model_dump()
+    if saved and any(saved.get(k) != v for k, v in want.items()):
+        raise TrainError(f"--init: {path} holds model {saved}, the config asks for {want}")
+    try:
+        model.load_state_dict(ckpt["model"])
+    except (KeyError, TypeError, RuntimeError) as exc:
+        raise TrainError(f"--init: {path} holds no weights for model {want} ({exc})") from None
+
+
 def _flat(d: dict, prefix: str = "") -> dict:
     out = {}
     for k, v in d.items():
@@ -148,9 +163,17 @@ def count_positives(kp: torch.Tensor, size_cells: tuple[int, int], stride: int) 
     return positive_mask(kp, size_cells, stride).sum()
 
 
-def train(cfg: TrainConfig, resume: bool = False, overwrite: bool = False) -> dict:
+def train(
+    cfg: TrainConfig, resume: bool = False, overwrite: bool = False, init: Path | None = None
+) -> dict:
     """Train by ``cfg`` (module docstring); returns the last epoch's metrics row.
-    resume: go on from RUN/last.pt. overwrite: start afresh where a run already is."""
+    resume: go on from RUN/last.pt. overwrite: start afresh where a run already is.
+    init: a checkpoint whose weights a fresh run starts from (fine-tuning: a new
+    optimizer, epoch 1, the run's own config; the network must be the same)."""
+    if init is not None and resume:
+        raise TrainError(
+            "--init starts a new run from a model's weights; --resume goes on with one"
+        )
     rank, world = _distributed()
     if cfg.optim.batch % world:
         raise TrainError(f"optim.batch {cfg.optim.batch} does not split over {world} processes")
@@ -189,7 +212,10 @@ def train(cfg: TrainConfig, resume: bool = False, overwrite: bool = False) -> di
 
     model = build_model(cfg.model.name, width=cfg.model.width)
     loss_fn = CornerLoss(
-        cfg.target.sigma_cells, cfg.target.offset_weight, positives=cfg.target.positives
+        cfg.target.sigma_cells,
+        cfg.target.offset_weight,
+        positives=cfg.target.positives,
+        positive_weight=cfg.target.positive_weight,
     )
     opt = torch.optim.Adam(model.parameters(), lr=cfg.optim.lr)
     sched = torch.optim.lr_scheduler.ReduceLROnPlateau(
@@ -221,6 +247,8 @@ def train(cfg: TrainConfig, resume: bool = False, overwrite: bool = False) -> di
         raise TrainError(f"{out} holds a run already: --resume it, or --overwrite it")
     elif rank == 0:
         metrics_path.unlink(missing_ok=True)  # a fresh run starts a fresh log
+    if init is not None:
+        load_init_weights(model, init, cfg)
     if rank == 0:
         atomic_write_text(out / "config.yaml", yaml.safe_dump(cfg.model_dump(), sort_keys=False))
     net = model
@@ -354,11 +382,14 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--overwrite", action="store_true", help="start afresh in a folder that holds a run"
     )
+    parser.add_argument(
+        "--init", type=Path, metavar="CKPT", help="start from these weights (fine-tune)"
+    )
     parser.add_argument("overrides", nargs="*", metavar="SECTION.KEY=VALUE")
     args = parser.parse_args(argv)
     try:
         cfg = load_train_config(args.config, args.overrides)
-        train(cfg, resume=args.resume, overwrite=args.overwrite)
+        train(cfg, resume=args.resume, overwrite=args.overwrite, init=args.init)
     except (ConfigError, DataError, TrainError, ValueError, RuntimeError) as exc:
         print(f"train: error: {exc}", file=sys.stderr)
         return 2
