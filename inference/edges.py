@@ -9,6 +9,14 @@ and moves the 6-DoF pose by Gauss-Newton until the silhouette lies on those edge
 robust (Huber) weights, the corners found as a weak prior (so that a pose stays
 determined when an edge is hidden), the search narrowed each round.
 
+Each edge also gets an unknown offset of its own along its normal, solved for with
+the pose. The bend's shading moves where the image's edge lies, by an amount that
+depends on how the light falls on that edge (up to 1.5 px inwards at full resolution
+on rendered units). A tilt of a few tenths of a degree moves the edges by as little,
+so a fit that takes each edge's position at face value turns one shaded edge into a
+tilt. With the offsets free (within EDGE_BIAS_MM), the tilt comes from what they cannot
+fake: the edges' directions and where they meet.
+
 The silhouette. The top plate's flat face is [0, W] x [0, D] at z = 0 in the object
 frame (its corners are the labelled ones); the sheet bends down over the edge radius r
 into a lip (configs/products.yaml). Across an edge, with n its outward normal and z up,
@@ -49,8 +57,18 @@ Z_UP = np.array([0.0, 0.0, 1.0])
 HUBER_K = 1.5
 #: The residual scale is never taken below this (px): exact edges would weigh too much.
 MIN_SCALE_PX = 0.05
-#: The error one whole edge shares (1 sigma, mm on the plate): where the bend's shading
-#: puts the edge (measured on rendered units: tenths of a mm, edge to edge).
+#: Near a corner not found, this much of each edge (a fraction of its length) is not
+#: used (clear_of).
+HIDDEN_REACH = 0.25
+#: The offset one whole edge shares (1 sigma, mm on the plate), as the fit models it:
+#: where the bend's shading puts the edge (on rendered units, tenths of a mm, edge to
+#: edge, and inwards only: up to 1.5 px at full resolution). Solving for an offset per
+#: edge (0.3 mm) took the 99th percentile of the pose's error on 208 held-out units
+#: from 3.7 to 2.5 mm and 0.69 to 0.32 deg; 0.15 mm fits a little better (2.1 mm) but
+#: leaves the covariance too sure of itself, 0.5 mm lets the edges slide (3.3 mm).
+#: On those units the covariance (_covariance) is about 1.4 times too sure of itself in
+#: sigma: the poses' errors have a median Mahalanobis distance^2 of 10.6 against a
+#: chi-square's 5.3 with 6 degrees of freedom.
 EDGE_BIAS_MM = 0.3
 
 
@@ -62,6 +80,20 @@ class PlateEdge:
     name: str
     xyz_mm: np.ndarray
     normal: np.ndarray
+
+
+def clear_of(edges: list[PlateEdge], corners_mm: np.ndarray, reach: float) -> list[PlateEdge]:
+    """The edges without their points within ``reach`` (a fraction of each edge's
+    length) of any of corners_mm (M, 3), object frame: a corner the network did not
+    find is hidden by something, which is likely to lie over the edges next to it."""
+    out = []
+    for e in edges:
+        length = float(np.linalg.norm(e.xyz_mm[-1] - e.xyz_mm[0]))
+        keep = np.ones(len(e.xyz_mm), bool)
+        for c in np.asarray(corners_mm, float).reshape(-1, 3):
+            keep &= np.linalg.norm(e.xyz_mm - c, axis=1) > reach * length
+        out.append(PlateEdge(e.name, e.xyz_mm[keep], e.normal))
+    return out
 
 
 @dataclass
@@ -212,10 +244,11 @@ def _observe(image, origin, T, edges, r, K, dist, search_px, min_contrast) -> _O
         raise PoseError("too little of the top plate's outline found to refine the pose")
     # The image normal: across the projected edge (not the projected normal, which
     # perspective slants), pointing outwards.
-    uv, along, out = (
-        project_with_jacobian(T, pts, K, dist)[0]
-        for pts in (xyz, xyz + np.cross(Z_UP, normal), xyz + normal)
-    )
+    n = len(xyz)
+    projected = project_with_jacobian(
+        T, np.concatenate([xyz, xyz + np.cross(Z_UP, normal), xyz + normal]), K, dist
+    )[0]  # one call for the three: most of its time is the call's own
+    uv, along, out = projected[:n], projected[n : 2 * n], projected[2 * n :]
     t = (along - uv) / np.linalg.norm(along - uv, axis=1, keepdims=True)
     n_px = np.stack([-t[:, 1], t[:, 0]], axis=1)
     n_px *= np.sign(np.sum(n_px * (out - uv), axis=1))[:, None]
@@ -252,40 +285,63 @@ class _Linear:
     rp: np.ndarray
     Jp: np.ndarray
 
-    def normal_equations(self) -> tuple[np.ndarray, np.ndarray]:
-        """Gauss-Newton's H, g: the step solves H delta = -g."""
+    def normal_equations(
+        self, which: np.ndarray | None = None, bias_px: float = 0.0
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Gauss-Newton's H, g: the step solves H delta = -g. With ``which`` (N,), each
+        point's edge, and bias_px > 0, every edge also has an unknown offset of its own
+        (N(0, bias_px^2), px along its normal: the bend's shading), solved for with the
+        pose and eliminated (Schur complement): the pose then takes from the edges what
+        such offsets cannot fake, their directions and where they meet."""
         W = self.w / self.scale**2
         H = self.Je.T @ (W[:, None] * self.Je) + self.Jp.T @ self.Jp
-        return H, self.Je.T @ (W * self.e) + self.Jp.T @ self.rp
+        g = self.Je.T @ (W * self.e) + self.Jp.T @ self.rp
+        if which is not None and bias_px > 0:
+            for k in np.unique(which):
+                on = which == k
+                s = W[on] @ self.Je[on]
+                c = W[on].sum() + 1.0 / bias_px**2
+                H = H - np.outer(s, s) / c
+                g = g - s * (W[on] @ self.e[on]) / c
+        return H, g
 
 
 def _linearise(T, obs: _Observed, prior, r, K, dist, corner_sigma_px) -> _Linear:
     outline, _ = silhouette(T, obs.P, obs.normal, r)
-    uv, J = project_with_jacobian(T, outline, K, dist)
+    n = len(outline)
+    xyz = outline if prior is None else np.concatenate([outline, prior[0]])
+    uv_all, J_all = project_with_jacobian(T, xyz, K, dist)  # the prior's corners too
+    uv, J = uv_all[:n], J_all[:n]
     e = np.sum((uv - obs.uv) * obs.normal_px, axis=1)
     Je = np.einsum("nk,nkj->nj", obs.normal_px, J)
     scale = max(MIN_SCALE_PX, 1.4826 * float(np.median(np.abs(e))))
     w = np.minimum(1.0, HUBER_K / np.maximum(np.abs(e / scale), 1e-12))
     rp, Jp = np.zeros(0), np.zeros((0, 6))
     if prior is not None:
-        xyz, uv_prior = prior
-        uv, J = project_with_jacobian(T, xyz, K, dist)
-        rp = (uv - uv_prior).ravel() / corner_sigma_px
-        Jp = J.reshape(-1, 6) / corner_sigma_px
+        rp = (uv_all[n:] - prior[1]).ravel() / corner_sigma_px
+        Jp = J_all[n:].reshape(-1, 6) / corner_sigma_px
     return _Linear(e, Je, w, scale, rp, Jp)
 
 
 def _covariance(lin: _Linear, which: np.ndarray, bias_px: float) -> np.ndarray:
     """(6, 6) covariance of the fitted pose's local perturbation (rad^2, mm^2). The
     points of one edge share an error (the bend's shading moves where its edge is
-    seen, by tenths of a mm; a fact of the edge, not of each point), so the sandwich
-    H^-1 M H^-1 counts, beside each point's own noise (the robust scale), a common
-    offset of bias_px per edge; the corners' prior enters as itself."""
-    H, _ = lin.normal_equations()
+    seen, by tenths of a mm; a fact of the edge, not of each point): the fit solves for
+    it (_Linear.normal_equations), and the sandwich H^-1 M H^-1 counts each point's own
+    noise (the robust scale), that shared offset of bias_px per edge, and the corners'
+    prior as itself."""
+    H, _ = lin.normal_equations(which, bias_px)
     W = lin.w / lin.scale**2
-    M = lin.Je.T @ ((W**2 * lin.scale**2)[:, None] * lin.Je) + lin.Jp.T @ lin.Jp
+    # The step is linear in the residuals: g = sum_i W_i Jhat_i e_i + Jp^T rp, where
+    # Jhat_i is J_i less its edge's share (the eliminated offsets').
+    J_hat = lin.Je.copy()
     for k in np.unique(which):
-        s = (W[which == k, None] * lin.Je[which == k]).sum(axis=0)
+        on = which == k
+        if bias_px > 0:
+            J_hat[on] -= (W[on] @ lin.Je[on]) / (W[on].sum() + 1.0 / bias_px**2)
+    M = J_hat.T @ ((W**2 * lin.scale**2)[:, None] * J_hat) + lin.Jp.T @ lin.Jp
+    for k in np.unique(which):
+        s = W[which == k] @ J_hat[which == k]
         M += bias_px**2 * np.outer(s, s)
     H_inv = np.linalg.inv(H)
     return H_inv @ M @ H_inv
@@ -332,6 +388,7 @@ def refine_pose(
         seen = np.all(np.isfinite(c), axis=1)
         if seen.any():
             prior = (product.top_plate_corners_mm[seen], c[seen])
+        edges = clear_of(edges, product.top_plate_corners_mm[~seen], HIDDEN_REACH)
 
     # Only the plate's surroundings are smoothed and searched.
     outline = np.concatenate([silhouette(T, e.xyz_mm, e.normal, r)[0] for e in edges])
@@ -348,10 +405,12 @@ def refine_pose(
     origin = np.array([x0, y0], float)
 
     search = float(search_px)
+    mm_to_px = float(K[0, 0]) / float(T[2, 3])  # on the plate, near enough
     for _ in range(rounds):
         obs = _observe(crop, origin, T, edges, r, K, dist, search, min_contrast)
         for _ in range(steps):
-            H, g = _linearise(T, obs, prior, r, K, dist, corner_sigma_px).normal_equations()
+            lin = _linearise(T, obs, prior, r, K, dist, corner_sigma_px)
+            H, g = lin.normal_equations(obs.which, mm_to_px * EDGE_BIAS_MM)
             try:
                 delta = -np.linalg.solve(H, g)
             except np.linalg.LinAlgError:
@@ -363,6 +422,5 @@ def refine_pose(
                 break
         search = max(2.0, search / 2)
     lin = _linearise(T, obs, prior, r, K, dist, corner_sigma_px)
-    bias_px = EDGE_BIAS_MM * float(K[0, 0]) / float(T[2, 3])
-    cov = _covariance(lin, obs.which, bias_px)
+    cov = _covariance(lin, obs.which, mm_to_px * EDGE_BIAS_MM)
     return EdgeFit(T, obs.used, float(np.sqrt(np.mean(lin.e**2))), lin.scale, cov)

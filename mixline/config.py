@@ -14,6 +14,7 @@ Units are in the key names: ``*_mm``, ``*_deg``, ``*_px``. Poses are written eit
 from __future__ import annotations
 
 from collections.abc import Sequence
+from functools import cached_property
 from pathlib import Path
 from typing import Annotated, Literal
 
@@ -78,13 +79,21 @@ class Pose(Strict):
 
     @property
     def T(self) -> np.ndarray:
-        """The pose as a (4, 4) matrix, mm, rotation re-orthonormalised."""
+        """The pose as a (4, 4) matrix, mm, rotation re-orthonormalised (a fresh copy)."""
+        return np.array(self._T_rows)
+
+    @cached_property
+    def _T_rows(self) -> tuple[tuple[float, ...], ...]:
+        # Worked out once (the model is frozen; the inner loops ask often), kept as
+        # tuples so that the models still compare equal field by field.
         if self.matrix is not None:
             rows = np.array(self.matrix, dtype=np.float64)
             if rows.shape[0] == 3:
                 rows = np.vstack([rows, [0.0, 0.0, 0.0, 1.0]])
-            return se3.orthonormalise_T(rows)
-        return se3.T_from_xyz_rpy_deg(self.xyz_mm, self.rpy_deg)
+            T = se3.orthonormalise_T(rows)
+        else:
+            T = se3.T_from_xyz_rpy_deg(self.xyz_mm, self.rpy_deg)
+        return tuple(map(tuple, T.tolist()))
 
 
 class CameraConfig(Strict):

@@ -6,6 +6,7 @@ import pytest
 from plate_image import render_plate
 
 from inference.edges import (
+    clear_of,
     edge_offsets,
     plate_edges,
     project_with_jacobian,
@@ -55,6 +56,25 @@ def test_the_edges_run_round_the_plate_clear_of_the_corners():
         to_corner = np.linalg.norm(e.xyz_mm[:, None, :] - PRODUCT.top_plate_corners_mm, axis=2)
         assert to_corner.min() == pytest.approx(20.0)
     assert len(edges[0].xyz_mm) == int((W - 40) / 5) + 1
+
+
+def test_edges_near_a_hidden_corner_are_left_out():
+    edges = plate_edges(PRODUCT, spacing_mm=5.0, margin_mm=0.0)
+    W, D = PRODUCT.width_mm, PRODUCT.depth_mm  # compact-700: 700 x 285 mm
+    br = PRODUCT.top_plate_corners_mm[2]  # (W, 0, 0)
+    cleared = {e.name: e.xyz_mm for e in clear_of(edges, br[None], 0.25)}
+    # The right edge (length D) loses its points within D / 4 of BR, the front edge
+    # (length W) those within W / 4; the back and left edges keep all theirs.
+    assert (
+        np.all(cleared["right"][:, 1] > 0.25 * D) and cleared["right"][:, 1].min() <= 0.25 * D + 5
+    )
+    assert (
+        np.all(cleared["front"][:, 0] < 0.75 * W) and cleared["front"][:, 0].max() >= 0.75 * W - 5
+    )
+    assert len(cleared["back"]) == len(edges[0].xyz_mm)
+    assert len(cleared["left"]) == len(edges[3].xyz_mm)
+    none_hidden = clear_of(edges, np.zeros((0, 3)), 0.25)
+    assert [len(e.xyz_mm) for e in none_hidden] == [len(e.xyz_mm) for e in edges]
 
 
 def test_the_pose_jacobian_matches_finite_differences():
@@ -172,3 +192,96 @@ def test_the_corners_hold_what_the_edges_found_leave_free():
     moved = (se3.invert(T) @ fit.T_eth_object)[:3, 3]
     assert moved[0] == pytest.approx(3.0, abs=0.5)  # the corners' way
     assert abs(moved[1]) < 0.2  # the edges' way: across the back and front edges
+
+
+def test_offsets_per_edge_are_the_full_fit_with_them_eliminated():
+    """The Schur-complement step equals the step of the whole system, pose and one
+    offset per edge, solved directly."""
+    from inference.edges import _Linear
+
+    rng = np.random.default_rng(4)
+    n = 40
+    which = np.repeat(np.arange(4), n // 4)
+    lin = _Linear(
+        e=rng.normal(size=n),
+        Je=rng.normal(size=(n, 6)),
+        w=rng.uniform(0.3, 1.0, n),
+        scale=0.5,
+        rp=rng.normal(size=8),
+        Jp=rng.normal(size=(8, 6)),
+    )
+    bias = 0.7
+    H, g = lin.normal_equations(which, bias)
+    # The whole system: residuals e + Je delta - E b (E: each point's edge), weights
+    # w / scale^2, the prior b ~ N(0, bias^2) and the corners' rows.
+    E = np.eye(4)[which]
+    A = np.vstack(
+        [
+            np.hstack([lin.Je, -E]) * np.sqrt(lin.w / lin.scale**2)[:, None],
+            np.hstack([np.zeros((4, 6)), np.eye(4) / bias]),
+            np.hstack([lin.Jp, np.zeros((8, 4))]),
+        ]
+    )
+    r = np.concatenate([lin.e * np.sqrt(lin.w / lin.scale**2), np.zeros(4), lin.rp])
+    full = np.linalg.lstsq(A, -r, rcond=None)[0]
+    np.testing.assert_allclose(-np.linalg.solve(H, g), full[:6], rtol=1e-9, atol=1e-12)
+    # No offsets: the plain normal equations.
+    H0, g0 = lin.normal_equations()
+    W = lin.w / lin.scale**2
+    np.testing.assert_allclose(H0, lin.Je.T @ (W[:, None] * lin.Je) + lin.Jp.T @ lin.Jp)
+    np.testing.assert_allclose(g0, lin.Je.T @ (W * lin.e) + lin.Jp.T @ lin.rp)
+
+
+def _shade(image, T, shade_px, K):
+    """Darken a band shade_px (4,) wide inside each edge's outline to the ground's level,
+    as a bend in shadow does: the image's edge moves inwards by that much."""
+    c = [[PRODUCT.width_mm / 2, PRODUCT.depth_mm / 2, 0.0]]
+    centre = project_points(se3.transform_points(T, c), K, np.zeros(5))[0]
+    edges = plate_edges(PRODUCT, spacing_mm=2.0, margin_mm=0.0)
+    for width, e in zip(shade_px, edges, strict=True):
+        if width == 0:
+            continue
+        out, _ = silhouette(T, e.xyz_mm, e.normal, PRODUCT.top_plate.edge_radius_mm)
+        uv = project_points(se3.transform_points(T, out), K, np.zeros(5))
+        d = uv[-1] - uv[0]
+        n = np.array([-d[1], d[0]]) / np.linalg.norm(d)
+        n *= np.sign(n @ (centre - uv[0]))  # inwards
+        band = np.concatenate([uv, uv[::-1] + width * n])
+        cv2.fillPoly(image, [np.round(band * 16).astype(np.int32)], 0.25, shift=4)
+    return cv2.GaussianBlur(image, (0, 0), 0.7)
+
+
+def test_shaded_edges_do_not_tilt_the_plate(monkeypatch):
+    """Plates across the belt, some of their edges' bends in shadow (the image's edge
+    up to 0.75 px inside the outline, at half resolution), corners found within a
+    pixel. Taken at face value, the shaded edges tilt the fit by tenths of a degree;
+    with an offset per edge, much less. (The pose's position, measured on rendered
+    units, is in the README.)"""
+    import inference.edges as edges_module
+
+    camera = scaled_camera(CELL.guidance, 0.5)
+    K, size = camera.K, (camera.width_px, camera.height_px)
+    rng = np.random.default_rng(0)
+    errors = {1e-6: [], 0.3: []}
+    for _ in range(6):
+        T_belt = T_belt_object_on_belt(
+            PRODUCT, rng.uniform([-300, -200], [300, 200]), rng.uniform(0, 2 * np.pi)
+        )
+        c = np.array([PRODUCT.width_mm / 2, PRODUCT.depth_mm / 2, 0.0])
+        rpy = np.radians(rng.uniform(-0.7, 0.7, 3) * [0, 1, 1])
+        tilt = se3.compose(
+            se3.translation(c), se3.make_T(se3.R_from_rpy(rpy), [0, 0, 0]), se3.translation(-c)
+        )
+        T = se3.compose(T_ETH_BELT, T_belt, tilt)
+        image = render_plate(PRODUCT, T, K, np.zeros(5), size, supersample=3, blur_px=0.01)
+        shade = rng.uniform(0, 0.75, 4) * (rng.random(4) < 0.5)
+        image = _shade(image, T, shade, K)
+        xyz = se3.transform_points(T, PRODUCT.top_plate_corners_mm)
+        corners = project_points(xyz, K, np.zeros(5)) + rng.normal(0, 1.0, (4, 2))
+        for bias_mm, found in errors.items():
+            monkeypatch.setattr(edges_module, "EDGE_BIAS_MM", bias_mm)
+            fit = refine_pose(image, K, np.zeros(5), PRODUCT, T, corners, 1.0, search_px=4.0)
+            found.append(np.degrees(se3.pose_difference(fit.T_eth_object, T)[1]))
+    at_face_value, with_offsets = np.mean(errors[1e-6]), np.mean(errors[0.3])
+    assert at_face_value > 0.2  # the shading matters
+    assert with_offsets < 0.4 * at_face_value, (with_offsets, at_face_value)
