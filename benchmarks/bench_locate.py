@@ -8,7 +8,10 @@ One run, the same frames (guidance images at the working resolution, 648 x 486) 
 three pipelines that differ only in the network: the default model in onnxruntime,
 the same model in eager PyTorch, and the paper's faithful network in eager PyTorch
 (``--paper``: a checkpoint of it, else untrained weights of the same shape, which time
-alike). Per stage: p50 and p99 in ms. Also the networks' achieved GFLOP/s (their
+alike in the network; they find no corner, so that pipeline is given the pose and
+targets stages' times of the default one, frame by frame: what a trained network
+finding those corners would pay). The frames go through the three in turn, 25 at a
+time, so that a machine whose speed drifts (a shared one) slows them alike. Per stage: p50 and p99 in ms. Also the networks' achieved GFLOP/s (their
 convolutions' operations per forward pass / the forward's median time) beside this
 machine's peak measured in the same run by a large float32 matrix product.
 """
@@ -49,19 +52,46 @@ def matmul_gflops(n: int = 2048, repeats: int = 5) -> float:
     return 2 * n**3 / min(times) / 1e9
 
 
-def run(locator: Locator, frames: list, products: list) -> dict:
-    times = {s: [] for s in STAGES}
-    located = 0
-    for image, product in zip(frames, products, strict=True):
-        loc = locator.locate(image, product)
-        located += loc.located
-        for s in STAGES:
-            times[s].append(loc.timing_ms.get(s, 0.0))
-    stats = {
-        s: {"p50": float(np.percentile(v, 50)), "p99": float(np.percentile(v, 99))}
-        for s, v in times.items()
+#: The stages after the network: a network that found the corners pays for them.
+DOWNSTREAM = ("pose", "targets")
+
+
+def run(locators: dict, frames: list, products: list, borrow: dict, block: int = 25) -> dict:
+    """The frames through every pipeline, ``block`` frames at a time each in turn: a
+    machine whose speed drifts slows them alike, and a pipeline seldom runs just after
+    another (whose caches and threads it would inherit). borrow: pipeline -> the
+    pipeline whose pose and targets stages it takes, frame by frame (an untrained
+    network finds no corner and so would skip the stages a trained one pays for)."""
+    times = {name: {s: [] for s in STAGES} for name in locators}
+    located = dict.fromkeys(locators, 0)
+    timings: list[dict] = [{} for _ in frames]
+    for start in range(0, len(frames), block):
+        for name, locator in locators.items():
+            for i in range(start, min(start + block, len(frames))):
+                loc = locator.locate(frames[i], products[i])
+                located[name] += loc.located
+                timings[i][name] = dict(loc.timing_ms)
+    for timing in timings:
+        for name, lender in borrow.items():
+            own = timing[name]
+            own["total"] -= sum(own.get(s, 0.0) for s in DOWNSTREAM)
+            for s in DOWNSTREAM:
+                own[s] = timing[lender].get(s, 0.0)
+                own["total"] += own[s]
+        for name in locators:
+            for s in STAGES:
+                times[name][s].append(timing[name].get(s, 0.0))
+    return {
+        name: {
+            "stages_ms": {
+                s: {"p50": float(np.percentile(v, 50)), "p99": float(np.percentile(v, 99))}
+                for s, v in t.items()
+            },
+            "located": located[name],
+            "frames": len(frames),
+        }
+        for name, t in times.items()
     }
-    return {"stages_ms": stats, "located": located, "frames": len(frames)}
 
 
 def main() -> None:
@@ -104,14 +134,20 @@ def main() -> None:
     flops["faithful"] = count_flops(paper, x)
     peak = matmul_gflops()
     report = {"frames": n, "threads": args.threads, "peak_matmul_gflops": peak, "pipelines": {}}
-    for name, net in nets.items():
-        r = run(Locator(cell, net, config), frames, products)
+    borrow = {} if args.paper else {"faithful": "onnxruntime"}
+    locators = {name: Locator(cell, net, config) for name, net in nets.items()}
+    for name, r in run(locators, frames, products, borrow).items():
         net_ms = r["stages_ms"]["network"]["p50"]
         r["gflop_per_frame"] = flops[name] / 1e9
         r["achieved_gflops"] = flops[name] / 1e9 / (net_ms / 1000)
         report["pipelines"][name] = r
         print(f"{name}: located {r['located']}/{n}", flush=True)
     report["pipelines"]["faithful"]["weights"] = paper_note
+    if borrow:
+        report["pipelines"]["faithful"]["pose_and_targets"] = (
+            "the onnxruntime pipeline's, frame by frame (untrained weights find no corner)"
+        )
+        print("faithful: untrained weights; its pose and targets stages are the default's")
     p = report["pipelines"]
     total = {k: v["stages_ms"]["total"]["p50"] for k, v in p.items()}
     report["speedup_vs_faithful"] = total["faithful"] / total["onnxruntime"]

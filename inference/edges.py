@@ -356,7 +356,7 @@ def refine_pose(
     corners_uv_px: np.ndarray | None = None,
     corner_sigma_px: float = 2.0,
     search_px: float = 8.0,
-    rounds: int = 3,
+    rounds: int | None = None,
     steps: int = 2,
     smooth_px: float = 1.0,
     min_contrast: float = 0.02,
@@ -367,8 +367,10 @@ def refine_pose(
     image: (H, W) float32 in [0, 1], grey, at the size of the camera (K, dist).
     corners_uv_px: (4, 2) TL, TR, BR, BL found in the image, NaN rows for those not found,
     or None: the prior, each with 1-sigma ``corner_sigma_px``. search_px: how far from
-    the first silhouette an edge is looked for; halved each round down to 2 px; steps:
-    Gauss-Newton steps per round. smooth_px: the Gaussian the image is smoothed with
+    the first silhouette an edge is looked for; halved each round down to 2 px; rounds:
+    how many (None: until the search is down to 2 px, and at least 2: on the full
+    image 8, 4, 2 px, at the working resolution 2, 2); steps: Gauss-Newton steps per
+    round. smooth_px: the Gaussian the image is smoothed with
     first. min_contrast: the least gradient (image units per pixel) that counts as an
     edge. Raises PoseError when too little of the outline is found to fit.
     """
@@ -406,6 +408,8 @@ def refine_pose(
 
     search = float(search_px)
     mm_to_px = float(K[0, 0]) / float(T[2, 3])  # on the plate, near enough
+    if rounds is None:
+        rounds = max(2, 1 + int(np.ceil(np.log2(max(search_px, 2.0) / 2.0))))
     for _ in range(rounds):
         obs = _observe(crop, origin, T, edges, r, K, dist, search, min_contrast)
         for _ in range(steps):
