@@ -373,6 +373,24 @@ def build_parser() -> argparse.ArgumentParser:
     rl.add_argument("--link", default=LINK_NAME, help=f"exchange area's name ({LINK_NAME})")
     rl.add_argument("--cycle-ms", type=_positive, default=4.0, help="the controller's cycle")
     rl.add_argument("--timeout-s", type=_positive, default=10.0, help="wait per unit, at most")
+    ce = sub.add_parser(
+        "cell", help="the closed loop in simulation: random units, located, reached, measured"
+    )
+    ce.add_argument("--trials", type=int, default=20, help="units (default 20)")
+    ce.add_argument("--seed", type=int, default=0, help="draws units, calibration and noise")
+    ce.add_argument("--product", default="mixed", help="one type, or mixed (the line's)")
+    ce.add_argument("--out", type=Path, help="folder for the contact sheet and summary")
+    ce.add_argument("--json", type=Path, help="write the trials and summary here")
+    ce.add_argument("--model", type=Path, help="network (default: configs/locate.yaml's)")
+    ce.add_argument(
+        "--config", type=Path, default=CONFIG_DIR / "locate.yaml", help="locate config (YAML)"
+    )
+    ce.add_argument(
+        "--budget", action="store_true", help="also each error source alone (the error budget)"
+    )
+    ce.add_argument(
+        "--no-inspect", action="store_true", help="no inspection images (true errors only)"
+    )
     rs = sub.add_parser(
         "robot-sim", help="a simulated controller reading the exchange area every cycle"
     )
@@ -781,6 +799,123 @@ def cmd_run_line(args: argparse.Namespace, cell: Cell, catalogue: Catalogue) -> 
     )
 
 
+def cmd_cell(args: argparse.Namespace, cell: Cell, catalogue: Catalogue) -> dict:
+    """The closed loop over --trials units (mixline.closed_loop): the summary, and the
+    trials in --json; the contact sheet in --out."""
+    import cv2
+
+    from inference.locator import load_locate_config
+    from mixline.closed_loop import (
+        ALL,
+        BUDGET,
+        PAPER,
+        CellSim,
+        calibrated_cell,
+        contact_sheet,
+        paper_target_errors,
+        summary,
+        trial_json,
+    )
+    from mixline.fileio import atomic_write_text
+    from mixline.progress import Progress
+    from train.evaluate import load_runner
+
+    if args.trials < 1:
+        raise UsageError(f"--trials must be at least 1, got {args.trials}")
+    overrides = [f"cell={Path(args.cell).resolve()}", f"products={Path(args.products).resolve()}"]
+    if args.product != "mixed":
+        _product(catalogue, args.product)
+        overrides.append(f"unit.products=[{args.product}]")
+    config, model = load_locate_config(args.config)
+    network = load_runner(args.model or model, threads=config.threads)
+    print("calibrating the simulated cell ...", file=sys.stderr, flush=True)
+    belief, calibration = calibrated_cell(cell, seed=args.seed)
+    sim = CellSim(cell, belief, network, config, args.seed, tuple(overrides))
+    budget = BUDGET if args.budget else (ALL,)
+    trials, records = [], []
+    bar = Progress(args.trials, "cell", unit="units")
+    try:
+        for i in range(args.trials):
+            trial = sim.trial(i, budget, inspect=not args.no_inspect)
+            trial.pop("image")
+            trial.pop("sample")
+            trials.append(trial)
+            records.append(trial_json(trial))
+            bar.update()
+    finally:
+        bar.close()
+        sim.close()
+    true = summary(paper_target_errors(trials, ALL.name))
+    measured = summary(paper_target_errors(trials, ALL.name, measured=True))
+    every = [t.error for tr in trials for t in tr["results"][ALL.name]["targets"] if t.sent]
+    out = {
+        "trials": records,
+        **{k: v for k, v in true.items() if k != "n"},
+        "n_measured_by_truth": true["n"],
+        "measured": measured,
+        "all_targets": summary(every),
+        "located": sum(r["located"] for r in records) / len(records),
+        "calibration": {k: {"mm": v[0], "deg": v[1]} for k, v in calibration.items()},
+        "paper": PAPER,
+        "cycle": {
+            "locate_ms_median": float(np.median([r["locate_ms"] for r in records])),
+            "motion_s_median": float(np.median([r["motion_s"] for r in records])),
+        },
+    }
+    if args.budget:
+        out["budget"] = {s.name: summary(paper_target_errors(trials, s.name)) for s in budget}
+    if args.out:
+        args.out.mkdir(parents=True, exist_ok=True)
+        images, labels = [], []
+        for tr in trials:
+            targets = tr["results"][ALL.name]["targets"]
+            if targets and targets[0].image is not None:
+                images.append(targets[0].image)
+                labels.append(f"{tr['index']} {tr['product']}")
+        if images:
+            cv2.imwrite(str(args.out / "contact_sheet.png"), contact_sheet(images, labels))
+        atomic_write_text(
+            args.out / "summary.json", _dumps({k: v for k, v in out.items() if k != "trials"})
+        )
+    for tr in trials:  # the images are not JSON
+        for r in tr["results"].values():
+            for t in r["targets"]:
+                t.image = None
+    if args.json:
+        atomic_write_text(args.json, _dumps(out))
+    return out
+
+
+def _cell_text(out: dict) -> str:
+    """The closed loop's summary beside the paper's Table 3."""
+
+    def row(name, s):
+        if s.get("mean_position_error_mm") is None:
+            return f"  {name:<22}no target measured"
+        position = _fmt(s["mean_position_error_mm"], 2)
+        angle = _fmt(s["mean_angle_error_deg"], 2)
+        worst = f"{s['max_position_error_mm']:>6.2f} mm {s['max_angle_error_deg']:>6.2f} deg"
+        return f"  {name:<22}{position:<24}{angle:<24}{worst}"
+
+    lines = [
+        f"{len(out['trials'])} units, {100 * out['located']:.0f} % located; the label target "
+        "in the inspection camera against its preset",
+        f"  {'':<22}{'mean (x, y, z) mm':<24}{'mean (Rz, Ry, Rx) deg':<24}worst",
+        row("true error", out),
+        row("sticker's measurement", out["measured"]),
+        row("every target, true", out["all_targets"]),
+        row(f"paper ({out['paper']['trials']} trials)", out["paper"]),
+    ]
+    for name, s in out.get("budget", {}).items():
+        lines.append(row(f"budget: {name}", s))
+    c = out["cycle"]
+    lines.append(
+        f"cycle: locate and targets {c['locate_ms_median']:.0f} ms, "
+        f"the arm's moves {c['motion_s_median']:.2f} s (medians)"
+    )
+    return "\n".join(lines)
+
+
 def cmd_robot_sim(args: argparse.Namespace, cell: Cell) -> dict:
     """Run the simulated controller; its events as JSON lines, then the summary."""
     from inference.robot_link import LinkReader
@@ -863,10 +998,14 @@ def main(argv: list[str] | None = None) -> int:
                 "locate": cmd_locate,
                 "locate-eval": cmd_locate_eval,
                 "run-line": cmd_run_line,
+                "cell": cmd_cell,
             }[args.command]
             out = handler(args, cell, catalogue)
             if args.command == "locate":
                 print(_locate_text(out))
+                return 0
+            if args.command == "cell":
+                print(_cell_text(out))
                 return 0
             if args.command == "cycle" and not args.json:
                 _print_cycle(out, catalogue)

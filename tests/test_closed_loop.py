@@ -1,0 +1,120 @@
+"""The closed-loop cell in simulation (mixline.closed_loop)."""
+
+import numpy as np
+import pytest
+
+from mixline import se3
+from mixline.cell import Cell, T_belt_object_on_belt, gripper_pose
+from mixline.closed_loop import (
+    ALL,
+    BUDGET,
+    NONE,
+    T_cam_target_reached,
+    light_screen,
+    reached_flange,
+    summary,
+    target_error,
+)
+from mixline.config import load_catalogue
+from mixline.robot import repeatability_sigma_mm
+
+CELL = Cell.load()
+CATALOGUE = load_catalogue()
+PRODUCT = CATALOGUE.get("medium-860")
+
+
+def test_a_targets_error_is_per_axis_in_the_camera():
+    preset = PRODUCT.targets[0].T_eih_target.T  # (0, 0, 270) mm, (0, 0, 180) deg
+    moved = se3.compose(
+        se3.make_T(se3.Rz(np.radians(0.3)), [1.0, -2.0, 0.5]), preset
+    )  # turned 0.3 deg about the camera's z, moved in the camera frame
+    d_xyz, d_rpy = target_error(moved, preset)
+    np.testing.assert_allclose(d_xyz, [1.0, 2.0, 0.5], atol=1e-9)
+    np.testing.assert_allclose(d_rpy, [0.3, 0.0, 0.0], atol=1e-9)
+    # Rx near +180 and -180 is the same angle: no 360 deg error.
+    flipped = se3.compose(preset, se3.make_T(se3.Rx(np.radians(0.2)), [0, 0, 0]))
+    assert target_error(flipped, preset)[1][2] == pytest.approx(0.2, abs=1e-9)
+
+
+def test_the_chain_closes_both_ways():
+    """The flange pose of cell.md's chain, reached exactly, puts every target at its
+    preset in the inspection camera; and the camera there sees the unit where the
+    guidance camera put it."""
+    T_belt_object = T_belt_object_on_belt(PRODUCT, np.array([120.0, -80.0]), np.radians(35))
+    T_base_object = se3.compose(CELL.T_base_belt, T_belt_object)
+    T_eth_object = se3.compose(se3.invert(CELL.T_base_eth), T_base_object)
+    for target in PRODUCT.targets:
+        T_obj_t, preset = target.T_object_target.T, target.T_eih_target.T
+        T_base_robot = gripper_pose(
+            CELL.T_base_eth, T_eth_object, T_obj_t, preset, CELL.T_robot_eih
+        )
+        reached = reached_flange(T_base_robot, CELL.robot.repeatability_mm, None)
+        T_cam_target = T_cam_target_reached(CELL, reached, T_base_object, T_obj_t)
+        np.testing.assert_allclose(T_cam_target, preset, atol=1e-9)
+        back = se3.compose(CELL.T_base_eth, T_eth_object)  # and from the guidance side
+        np.testing.assert_allclose(back, T_base_object, atol=1e-9)
+
+
+def test_the_arm_reaches_within_its_repeatability():
+    T = se3.make_T(se3.Rz(0.4), [500.0, 100.0, 300.0])
+    rng = np.random.default_rng(0)
+    reached = np.array([reached_flange(T, 0.06, rng)[:3, 3] for _ in range(4000)])
+    np.testing.assert_allclose(reached.std(axis=0), repeatability_sigma_mm(0.06), rtol=0.05)
+    np.testing.assert_allclose(reached.mean(axis=0), T[:3, 3], atol=0.003)
+    np.testing.assert_array_equal(reached_flange(T, 0.06, rng)[:3, :3], T[:3, :3])
+
+
+def test_the_light_screen_picks_the_type_or_says_why_not():
+    rng = np.random.default_rng(1)
+    seen, (w, h), why = light_screen(CATALOGUE, PRODUCT, 0.0, 15.0, rng)
+    assert seen.name == PRODUCT.name and (w, h) == (PRODUCT.width_mm, PRODUCT.height_mm)
+    assert why == ""
+    seen, (w, h), why = light_screen(CATALOGUE, PRODUCT, 100.0, 15.0, rng)
+    assert abs(w - PRODUCT.width_mm) > 15 or abs(h - PRODUCT.height_mm) > 15
+    assert seen is None and "no product type" in why
+
+
+def test_the_summary_is_the_means_and_the_worst():
+    errors = [
+        (np.array([1.0, 2.0, 2.0]), np.array([0.1, 0.5, 0.0])),
+        (np.array([3.0, 0.0, 0.0]), np.array([0.3, 0.1, 0.2])),
+    ]
+    s = summary(errors)
+    assert s["n"] == 2
+    np.testing.assert_allclose(s["mean_position_error_mm"], [2.0, 1.0, 1.0])
+    np.testing.assert_allclose(s["mean_angle_error_deg"], [0.2, 0.3, 0.1])
+    assert s["max_position_error_mm"] == 3.0 and s["max_angle_error_deg"] == 0.5
+    assert summary([])["mean_position_error_mm"] is None
+
+
+def test_the_budget_is_nothing_each_source_alone_and_everything():
+    assert [s.name for s in BUDGET] == ["none", "corners", "pose", "calibration", "robot", "all"]
+    assert BUDGET[0] == NONE and BUDGET[-1] == ALL
+
+
+@pytest.fixture(scope="module")
+def sim():
+    """The loop on the truth's own calibration (calibrating takes a minute), the
+    reference network."""
+    from inference.locator import load_locate_config
+    from mixline.closed_loop import CellSim
+    from train.evaluate import load_runner
+
+    config, model = load_locate_config()
+    s = CellSim(CELL, CELL, load_runner(model, threads=1), config, seed=0)
+    yield s
+    s.close()
+
+
+def test_with_every_source_off_the_loop_closes_and_the_sticker_agrees(sim):
+    trial = sim.trial(1, (NONE, ALL), inspect=True)
+    assert trial["product"] == trial["product_seen"]
+    exact = trial["results"]["none"]
+    assert exact["located"] and exact["targets"]
+    for t in exact["targets"]:
+        assert t.sent and np.all(t.error[0] < 0.1) and np.all(t.error[1] < 0.01), t
+    # Everything on (the network's corners, the outline fit, the arm's noise): the label
+    # seen, and the sticker's reading of the error close to the truth across the view.
+    label = trial["results"]["all"]["targets"][0]
+    assert label.sent and label.image is not None and label.measured is not None
+    assert np.all(np.abs(label.measured[0][:2] - label.error[0][:2]) < 0.3)
