@@ -10,7 +10,7 @@ setup:
 	@scripts/setup.sh
 
 run: setup
-	@$(VENV)/bin/mixline cycle
+	@$(VENV)/bin/mixline cell --trials 3
 
 test: setup
 	@$(VENV)/bin/python -m ruff check .
