@@ -118,3 +118,18 @@ def test_with_every_source_off_the_loop_closes_and_the_sticker_agrees(sim):
     label = trial["results"]["all"]["targets"][0]
     assert label.sent and label.image is not None and label.measured is not None
     assert np.all(np.abs(label.measured[0][:2] - label.error[0][:2]) < 0.3)
+
+
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (["cell", "--trials", "0"], "--trials must be at least 1"),
+        (["cell", "--product", "no-such-unit"], "no-such-unit"),
+    ],
+)
+def test_the_cell_command_refuses_bad_input_in_one_line(argv, message, capsys):
+    from mixline.cli import main
+
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and message in err[0] and err[0].startswith("mixline: error:")
