@@ -391,6 +391,12 @@ def build_parser() -> argparse.ArgumentParser:
     ce.add_argument(
         "--no-inspect", action="store_true", help="no inspection images (true errors only)"
     )
+    ce.add_argument(
+        "--label-missing", type=float, default=0.1, help="share of units without a label"
+    )
+    ce.add_argument(
+        "--label-wrong", type=float, default=0.1, help="share of units with another type's"
+    )
     rs = sub.add_parser(
         "robot-sim", help="a simulated controller reading the exchange area every cycle"
     )
@@ -810,8 +816,10 @@ def cmd_cell(args: argparse.Namespace, cell: Cell, catalogue: Catalogue) -> dict
         BUDGET,
         PAPER,
         CellSim,
+        CellSimError,
         calibrated_cell,
         contact_sheet,
+        label_confusion,
         paper_target_errors,
         summary,
         trial_json,
@@ -822,6 +830,11 @@ def cmd_cell(args: argparse.Namespace, cell: Cell, catalogue: Catalogue) -> dict
 
     if args.trials < 1:
         raise UsageError(f"--trials must be at least 1, got {args.trials}")
+    rates = (args.label_missing, args.label_wrong)
+    if min(rates) < 0 or sum(rates) > 1:
+        raise UsageError(
+            f"--label-missing and --label-wrong must be shares adding up to 1 at most, got {rates}"
+        )
     overrides = [f"cell={Path(args.cell).resolve()}", f"products={Path(args.products).resolve()}"]
     if args.product != "mixed":
         _product(catalogue, args.product)
@@ -830,7 +843,18 @@ def cmd_cell(args: argparse.Namespace, cell: Cell, catalogue: Catalogue) -> dict
     network = load_runner(args.model or model, threads=config.threads)
     print("calibrating the simulated cell ...", file=sys.stderr, flush=True)
     belief, calibration = calibrated_cell(cell, seed=args.seed)
-    sim = CellSim(cell, belief, network, config, args.seed, tuple(overrides))
+    try:
+        sim = CellSim(
+            cell,
+            belief,
+            network,
+            config,
+            args.seed,
+            tuple(overrides),
+            label_rates=(args.label_missing, args.label_wrong),
+        )
+    except CellSimError as exc:
+        raise UsageError(str(exc)) from None
     budget = BUDGET if args.budget else (ALL,)
     trials, records = [], []
     bar = Progress(args.trials, "cell", unit="units")
@@ -855,6 +879,7 @@ def cmd_cell(args: argparse.Namespace, cell: Cell, catalogue: Catalogue) -> dict
         "measured": measured,
         "all_targets": summary(every),
         "located": sum(r["located"] for r in records) / len(records),
+        "labels": label_confusion(records),
         "calibration": {k: {"mm": v[0], "deg": v[1]} for k, v in calibration.items()},
         "paper": PAPER,
         "cycle": {
@@ -908,6 +933,14 @@ def _cell_text(out: dict) -> str:
     ]
     for name, s in out.get("budget", {}).items():
         lines.append(row(f"budget: {name}", s))
+    labels = out["labels"]
+    if labels["checked"]:
+        lines.append(
+            f"labels: {100 * labels['accuracy']:.0f} % of {labels['checked']} checked right "
+            "(truth: verdicts present / missing / wrong)"
+        )
+        for truth, row_ in labels["matrix"].items():
+            lines.append(f"  {truth:<9}" + " ".join(f"{n:>5}" for n in row_.values()))
     c = out["cycle"]
     lines.append(
         f"cycle: locate and targets {c['locate_ms_median']:.0f} ms, "

@@ -84,6 +84,32 @@ BUDGET = (
 )
 
 
+def label_designs(catalogue: Catalogue) -> dict[str, np.ndarray]:
+    """Each type's label design (data_synth.textures.label), drawn from its name: the
+    same on every run."""
+    import zlib
+
+    from data_synth import textures
+
+    return {
+        p.name: textures.label(np.random.default_rng(zlib.crc32(p.name.encode())))
+        for p in catalogue.products
+    }
+
+
+def with_label(sample, design: np.ndarray | None):
+    """The drawn scene with its unit's label printed with ``design``, or without the
+    label (None)."""
+    placed = []
+    for p in sample.scene.placed:
+        if p.part.name == "label":
+            if design is None:
+                continue
+            p = replace(p, look=replace(p.look, texture=design))
+        placed.append(p)
+    return replace(sample, scene=replace(sample.scene, placed=placed))
+
+
 def target_error(
     T_cam_target: np.ndarray, T_eih_target: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -226,6 +252,8 @@ class TargetResult:
     measured: tuple[np.ndarray, np.ndarray] | None = None
     measure_problem: str = ""
     image: np.ndarray | None = None
+    label: str | None = None
+    label_verdict: str | None = None
 
 
 class CellSim:
@@ -236,7 +264,9 @@ class CellSim:
     inference.locator.LocateConfig. synth_overrides: of configs/synth.yaml, on top of
     those the loop needs (a unit in every scene; the guidance camera exactly where the
     truth has it, at the sensor's full resolution). light_screen_sigma_mm: the light
-    screen's noise per size."""
+    screen's noise per size. label_rates: the shares of units drawn with their label
+    missing and with another type's (each type has a label design of its own,
+    ``label_designs``)."""
 
     def __init__(
         self,
@@ -247,6 +277,7 @@ class CellSim:
         seed: int = 0,
         synth_overrides: tuple[str, ...] = (),
         light_screen_sigma_mm: float = 2.0,
+        label_rates: tuple[float, float] = (0.0, 0.0),
     ) -> None:
         from data_synth.config import SynthSetup
         from data_synth.scene import Synthesizer
@@ -264,6 +295,13 @@ class CellSim:
         self.catalogue = self.setup.catalogue
         self.truth, self.belief, self.seed = truth, belief, int(seed)
         self.light_screen_sigma_mm = light_screen_sigma_mm
+        missing, wrong = label_rates
+        if not (0 <= missing and 0 <= wrong and missing + wrong <= 1):
+            raise CellSimError(
+                f"label rates must be shares that add up to 1 at most, got {label_rates}"
+            )
+        self.label_rates = (float(missing), float(wrong))
+        self.designs = label_designs(self.catalogue)
         self.locators = {
             (calibrated, pose): Locator(
                 belief if calibrated else truth,
@@ -286,6 +324,8 @@ class CellSim:
         inspection image and measure the sticker in it."""
         sample = self.synth.sample(index)
         product = sample.product
+        label_state, design = self._label_state(index, product)
+        sample = with_label(sample, self.designs.get(design) if design else None)
         rng = np.random.default_rng([self.seed, 9, index])
         seen, reading, why = light_screen(
             self.catalogue,
@@ -312,6 +352,7 @@ class CellSim:
                 product,
                 np.random.default_rng([self.seed, 10, index, k]),
                 sample if inspect and sources == ALL else None,
+                label_state,
             )
         return {
             "index": index,
@@ -319,13 +360,24 @@ class CellSim:
             "product_seen": None if seen is None else seen.name,
             "light_screen_mm": reading,
             "T_base_object": sample.T_base_object,
+            "label": label_state,
             "sample": sample,
             "image": image,
             "results": results,
         }
 
     def _run(
-        self, sources, found, exact, seen, why, T_base_object, product, rng, sample=None
+        self,
+        sources,
+        found,
+        exact,
+        seen,
+        why,
+        T_base_object,
+        product,
+        rng,
+        sample=None,
+        label_state="present",
     ) -> dict:
         from inference.robot_sim import JOINT_SPEED_DEG_S
 
@@ -368,8 +420,41 @@ class CellSim:
             result = TargetResult(target.name, True, error, reached, motion_s)
             if sample is not None:
                 self._inspect(result, sample, target)
+                if target is product.targets[0] and result.image is not None:
+                    result.label = label_state
+                    result.label_verdict = self._check_label(result, product, target)
             out["targets"].append(result)
         return out
+
+    def _label_state(self, index: int, product: Product) -> tuple[str, str | None]:
+        """What label unit ``index`` carries: ("present", its type's design), ("missing",
+        None) or ("wrong", another type's design), drawn at the label rates."""
+        rng = np.random.default_rng([self.seed, 11, index])
+        missing, wrong = self.label_rates
+        u = rng.random()
+        if u < missing:
+            return "missing", None
+        others = [n for n in self.designs if n != product.name]
+        if u < missing + wrong and others:
+            return "wrong", others[int(rng.integers(len(others)))]
+        return "present", product.name
+
+    def _check_label(self, result: TargetResult, product: Product, target) -> str:
+        """The label check on the label target's inspection image (inference.label_check),
+        the label expected where the preset view puts it."""
+        from data_synth.meshes import product_parts, sticker_parts
+        from inference.label_check import check_label, label_corners_px
+
+        label = next(p for p in product_parts(product) if p.name == "label")
+        sticker = sticker_parts(product)[0]
+        T_cam_object = se3.compose(target.T_eih_target.T, se3.invert(target.T_object_target.T))
+        camera = self.truth.inspection
+        corners = label_corners_px(label.mesh.vertices[[3, 2, 1, 0]], T_cam_object, camera)
+        square = label_corners_px(sticker.mesh.vertices, T_cam_object, camera)
+        try:
+            return check_label(result.image, corners, self.designs, product.name, square).verdict
+        except ValueError as exc:
+            return f"unchecked: {exc}"
 
     def _inspect(self, result: TargetResult, sample, target) -> None:
         """The inspection image at the reached pose, and the target's pose in it as the
@@ -417,6 +502,7 @@ def trial_json(trial: dict, sources: Sources = ALL) -> dict:
             "measured": _errors_json(t.measured),
             **({"measure_problem": t.measure_problem} if t.measure_problem else {}),
             **({"reason": t.reason} if t.reason else {}),
+            **({"label": {"truth": t.label, "verdict": t.label_verdict}} if t.label else {}),
             "motion_s": t.motion_s,
         }
         for t in r["targets"]
@@ -433,10 +519,32 @@ def trial_json(trial: dict, sources: Sources = ALL) -> dict:
         "position_error_mm": None if first is None else first.get("position_error_mm"),
         "angle_error_deg": None if first is None else first.get("angle_error_deg"),
         "measured": None if first is None else first["measured"],
+        "label": {
+            "truth": trial["label"],
+            "verdict": None if first is None else first.get("label", {}).get("verdict"),
+        },
         "targets": rows,
         "locate_ms": r["locate_ms"],
         "motion_s": float(sum(t.motion_s for t in r["targets"])),
     }
+
+
+LABEL_STATES = ("present", "missing", "wrong")
+
+
+def label_confusion(records: list[dict]) -> dict:
+    """{truth: {verdict: count}} over the trials whose label was checked, and the share
+    classified right."""
+    matrix = {t: dict.fromkeys(LABEL_STATES, 0) for t in LABEL_STATES}
+    right = checked = 0
+    for r in records:
+        truth, verdict = r["label"]["truth"], r["label"]["verdict"]
+        if verdict not in LABEL_STATES:
+            continue
+        matrix[truth][verdict] += 1
+        checked += 1
+        right += truth == verdict
+    return {"matrix": matrix, "checked": checked, "accuracy": right / checked if checked else None}
 
 
 def paper_target_errors(trials: list[dict], name: str, measured: bool = False) -> list:

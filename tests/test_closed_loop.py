@@ -118,6 +118,7 @@ def test_with_every_source_off_the_loop_closes_and_the_sticker_agrees(sim):
     label = trial["results"]["all"]["targets"][0]
     assert label.sent and label.image is not None and label.measured is not None
     assert np.all(np.abs(label.measured[0][:2] - label.error[0][:2]) < 0.3)
+    assert trial["label"] == label.label == "present" and label.label_verdict == "present"
 
 
 @pytest.mark.parametrize(
@@ -125,6 +126,7 @@ def test_with_every_source_off_the_loop_closes_and_the_sticker_agrees(sim):
     [
         (["cell", "--trials", "0"], "--trials must be at least 1"),
         (["cell", "--product", "no-such-unit"], "no-such-unit"),
+        (["cell", "--label-missing", "0.7", "--label-wrong", "0.5"], "adding up to 1"),
     ],
 )
 def test_the_cell_command_refuses_bad_input_in_one_line(argv, message, capsys):
