@@ -168,7 +168,10 @@ def sticker_pose(rgb: np.ndarray, K: np.ndarray, dist: np.ndarray) -> np.ndarray
     # the box is in the image's own pixels).
     box = (centre - 1.5 * reach, centre + 1.5 * reach)
     grey = rgb.mean(axis=2)
-    white, black = np.percentile(grey, 90), np.percentile(grey, 1)
+    # Paper and ink as they are about the centre (the face around may be as bright).
+    (bx0, by0), (bx1, by1) = np.clip(box[0], 0, None).astype(int), box[1].astype(int) + 1
+    near = grey[by0:by1, bx0:bx1]
+    white, black = np.percentile(near, 90), np.percentile(near, 1)
     # The circle's radius in the image: where the dark pixels about the centre crowd
     # (their distances' mode), from about the arrows' reach down.
     dark = pixels((grey < (white + black) / 2) & ~red & ~green, box)

@@ -807,22 +807,22 @@ def cmd_run_line(args: argparse.Namespace, cell: Cell, catalogue: Catalogue) -> 
 
 def cmd_cell(args: argparse.Namespace, cell: Cell, catalogue: Catalogue) -> dict:
     """The closed loop over --trials units (mixline.closed_loop): the summary, and the
-    trials in --json; the contact sheet in --out."""
+    trials in --json. With --out, each trial is written there as it ends
+    (trials.jsonl, the label's inspection image in inspection/), a rerun of the same
+    command goes on where it stopped, and the contact sheet and summary.json end it."""
     import cv2
 
     from inference.locator import load_locate_config
     from mixline.closed_loop import (
         ALL,
         BUDGET,
-        PAPER,
         CellSim,
         CellSimError,
+        append_record,
         calibrated_cell,
-        contact_sheet,
-        label_confusion,
-        paper_target_errors,
-        summary,
-        trial_json,
+        read_records,
+        summarise,
+        trial_record,
     )
     from mixline.fileio import atomic_write_text
     from mixline.progress import Progress
@@ -839,76 +839,87 @@ def cmd_cell(args: argparse.Namespace, cell: Cell, catalogue: Catalogue) -> dict
     if args.product != "mixed":
         _product(catalogue, args.product)
         overrides.append(f"unit.products=[{args.product}]")
+    run = {
+        "seed": args.seed,
+        "product": args.product,
+        "budget": bool(args.budget),
+        "inspect": not args.no_inspect,
+        "label_rates": list(rates),
+        "model": str(args.model or ""),
+        "config": str(Path(args.config).resolve()),
+    }
+    records: list[dict] = []
+    if args.out:
+        args.out.mkdir(parents=True, exist_ok=True)
+        (args.out / "inspection").mkdir(exist_ok=True)
+        run_file = args.out / "run.json"
+        if run_file.exists() and json.loads(run_file.read_text()) != run:
+            raise UsageError(
+                f"{args.out} holds another run ({run_file}): give another --out, or remove it"
+            )
+        atomic_write_text(run_file, _dumps(run))
+        records = read_records(args.out / "trials.jsonl")[: args.trials]
+        if records:
+            print(f"going on after {len(records)} trials in {args.out}", file=sys.stderr)
     config, model = load_locate_config(args.config)
     network = load_runner(args.model or model, threads=config.threads)
     print("calibrating the simulated cell ...", file=sys.stderr, flush=True)
     belief, calibration = calibrated_cell(cell, seed=args.seed)
     try:
-        sim = CellSim(
-            cell,
-            belief,
-            network,
-            config,
-            args.seed,
-            tuple(overrides),
-            label_rates=(args.label_missing, args.label_wrong),
-        )
+        sim = CellSim(cell, belief, network, config, args.seed, tuple(overrides), label_rates=rates)
     except CellSimError as exc:
         raise UsageError(str(exc)) from None
     budget = BUDGET if args.budget else (ALL,)
-    trials, records = [], []
-    bar = Progress(args.trials, "cell", unit="units")
+    bar = Progress(args.trials - len(records), "cell", unit="units")
     try:
-        for i in range(args.trials):
-            trial = sim.trial(i, budget, inspect=not args.no_inspect)
-            trial.pop("image")
-            trial.pop("sample")
-            trials.append(trial)
-            records.append(trial_json(trial))
+        for i in range(len(records), args.trials):
+            trial = sim.trial(i, budget, inspect=run["inspect"])
+            record = trial_record(trial, budget)
+            label = trial["results"][ALL.name]["targets"][:1]
+            if args.out:
+                if label and label[0].image is not None:
+                    image = cv2.cvtColor(label[0].image, cv2.COLOR_RGB2BGR)
+                    cv2.imwrite(str(args.out / "inspection" / f"{i:04d}.png"), image)
+                append_record(args.out / "trials.jsonl", record)
+            records.append(record)
             bar.update()
     finally:
         bar.close()
         sim.close()
-    true = summary(paper_target_errors(trials, ALL.name))
-    measured = summary(paper_target_errors(trials, ALL.name, measured=True))
-    every = [t.error for tr in trials for t in tr["results"][ALL.name]["targets"] if t.sent]
     out = {
         "trials": records,
-        **{k: v for k, v in true.items() if k != "n"},
-        "n_measured_by_truth": true["n"],
-        "measured": measured,
-        "all_targets": summary(every),
-        "located": sum(r["located"] for r in records) / len(records),
-        "labels": label_confusion(records),
+        **summarise(records),
         "calibration": {k: {"mm": v[0], "deg": v[1]} for k, v in calibration.items()},
-        "paper": PAPER,
-        "cycle": {
-            "locate_ms_median": float(np.median([r["locate_ms"] for r in records])),
-            "motion_s_median": float(np.median([r["motion_s"] for r in records])),
-        },
     }
-    if args.budget:
-        out["budget"] = {s.name: summary(paper_target_errors(trials, s.name)) for s in budget}
     if args.out:
-        args.out.mkdir(parents=True, exist_ok=True)
-        images, labels = [], []
-        for tr in trials:
-            targets = tr["results"][ALL.name]["targets"]
-            if targets and targets[0].image is not None:
-                images.append(targets[0].image)
-                labels.append(f"{tr['index']} {tr['product']}")
-        if images:
-            cv2.imwrite(str(args.out / "contact_sheet.png"), contact_sheet(images, labels))
+        _cell_sheet(args.out, records)
         atomic_write_text(
             args.out / "summary.json", _dumps({k: v for k, v in out.items() if k != "trials"})
         )
-    for tr in trials:  # the images are not JSON
-        for r in tr["results"].values():
-            for t in r["targets"]:
-                t.image = None
     if args.json:
         atomic_write_text(args.json, _dumps(out))
     return out
+
+
+def _cell_sheet(out: Path, records: list[dict], n: int = 25) -> None:
+    """contact_sheet.png in ``out``: the label's inspection images of the n trials with
+    the largest true position error, worst first."""
+    import cv2
+
+    from mixline.closed_loop import contact_sheet
+
+    def error(r):
+        e = r.get("position_error_mm")
+        return float(np.linalg.norm(e)) if e else -1.0
+
+    images, labels = [], []
+    for r in sorted(records, key=error, reverse=True)[:n]:
+        path = out / "inspection" / f"{r['index']:04d}.png"
+        if path.exists() and error(r) >= 0:
+            images.append(cv2.cvtColor(cv2.imread(str(path)), cv2.COLOR_BGR2RGB))
+            labels.append(f"{r['index']} {r['product']} {error(r):.2f} mm")
+    if images:
+        cv2.imwrite(str(out / "contact_sheet.png"), contact_sheet(images, labels))
 
 
 def _cell_text(out: dict) -> str:
@@ -931,7 +942,8 @@ def _cell_text(out: dict) -> str:
         row("every target, true", out["all_targets"]),
         row(f"paper ({out['paper']['trials']} trials)", out["paper"]),
     ]
-    for name, s in out.get("budget", {}).items():
+    budget = out.get("budget", {})
+    for name, s in budget.items() if len(budget) > 1 else ():
         lines.append(row(f"budget: {name}", s))
     labels = out["labels"]
     if labels["checked"]:

@@ -490,6 +490,19 @@ def _errors_json(e: tuple[np.ndarray, np.ndarray] | None) -> dict | None:
     return {"position_error_mm": e[0].tolist(), "angle_error_deg": e[1].tolist()}
 
 
+def trial_record(trial: dict, budget: tuple[Sources, ...] = (ALL,)) -> dict:
+    """One trial's record (plain JSON): everything on (trial_json), and under
+    "budget" the paper's target's true error for each set of sources run."""
+    record = trial_json(trial, ALL)
+    record["budget"] = {}
+    for sources in budget:
+        r = trial_json(trial, sources)
+        record["budget"][sources.name] = {
+            k: r[k] for k in ("located", "reason", "position_error_mm", "angle_error_deg")
+        }
+    return record
+
+
 def trial_json(trial: dict, sources: Sources = ALL) -> dict:
     """One trial's record under ``sources``: the paper's target (the type's first, its
     label) with its true error and the sticker's, and every target's."""
@@ -547,19 +560,68 @@ def label_confusion(records: list[dict]) -> dict:
     return {"matrix": matrix, "checked": checked, "accuracy": right / checked if checked else None}
 
 
-def paper_target_errors(trials: list[dict], name: str, measured: bool = False) -> list:
-    """The paper's target's errors over the trials (those where it was sent), true or
-    as the sticker measured them."""
-    out = []
-    for trial in trials:
-        r = trial["results"].get(name)
-        if not r or not r["targets"]:
-            continue
-        t = r["targets"][0]
-        e = t.measured if measured else t.error
-        if t.sent and e is not None:
-            out.append(e)
-    return out
+def _as_errors(d: dict | None) -> tuple[np.ndarray, np.ndarray] | None:
+    if not d or d.get("position_error_mm") is None:
+        return None
+    return np.asarray(d["position_error_mm"]), np.asarray(d["angle_error_deg"])
+
+
+def summarise(records: list[dict]) -> dict:
+    """The run's summary from its trial records (trial_record): the paper's target's
+    true errors (summary's keys at the top), ``measured`` (the sticker's), every
+    target's, the label check, the error budget, the cycle's times."""
+    true = [e for r in records if (e := _as_errors(r))]
+    measured = [e for r in records if (e := _as_errors(r["measured"]))]
+    every = [e for r in records for t in r["targets"] if t["sent"] and (e := _as_errors(t))]
+    names = list(records[0]["budget"]) if records else []
+    s = summary(true)
+    return {
+        **{k: v for k, v in s.items() if k != "n"},
+        "n_targets_measured": s["n"],
+        "located": sum(r["located"] for r in records) / len(records) if records else None,
+        "measured": summary(measured),
+        "all_targets": summary(every),
+        "labels": label_confusion(records),
+        "budget": {
+            n: summary([e for r in records if (e := _as_errors(r["budget"][n]))]) for n in names
+        },
+        "cycle": {
+            "locate_ms_median": float(np.median([r["locate_ms"] for r in records])),
+            "motion_s_median": float(np.median([r["motion_s"] for r in records])),
+        }
+        if records
+        else None,
+        "paper": PAPER,
+    }
+
+
+def read_records(path) -> list[dict]:
+    """The trial records of a trials file (one JSON object per line); a last line cut
+    short (the run stopped while writing it) is dropped."""
+    import json
+    from pathlib import Path
+
+    records = []
+    path = Path(path)
+    if not path.exists():
+        return records
+    for line in path.read_text().splitlines():
+        try:
+            records.append(json.loads(line))
+        except json.JSONDecodeError:
+            break
+    return records
+
+
+def append_record(path, record: dict) -> None:
+    """Append one record to a trials file as a line, flushed to disk."""
+    import json
+    import os
+
+    with open(path, "a") as f:
+        f.write(json.dumps(record) + "\n")
+        f.flush()
+        os.fsync(f.fileno())
 
 
 def contact_sheet(images: list[np.ndarray], labels: list[str], columns: int = 5) -> np.ndarray:

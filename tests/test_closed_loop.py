@@ -135,3 +135,23 @@ def test_the_cell_command_refuses_bad_input_in_one_line(argv, message, capsys):
     assert main(argv) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and message in err[0] and err[0].startswith("mixline: error:")
+
+
+def test_a_trials_file_keeps_whole_records_only(tmp_path):
+    from mixline.closed_loop import append_record, read_records
+
+    path = tmp_path / "trials.jsonl"
+    assert read_records(path) == []
+    append_record(path, {"index": 0})
+    append_record(path, {"index": 1})
+    with open(path, "a") as f:
+        f.write('{"index": 2, "prod')  # the run stopped while writing
+    assert read_records(path) == [{"index": 0}, {"index": 1}]
+
+
+def test_an_out_folder_of_another_run_is_refused(tmp_path, capsys):
+    from mixline.cli import main
+
+    (tmp_path / "run.json").write_text('{"seed": 5}')
+    assert main(["cell", "--out", str(tmp_path)]) == 2
+    assert "holds another run" in capsys.readouterr().err
