@@ -11,9 +11,10 @@ the same model in eager PyTorch, and the paper's faithful network in eager PyTor
 alike in the network; they find no corner, so that pipeline is given the pose and
 targets stages' times of the default one, frame by frame: what a trained network
 finding those corners would pay). The frames go through the three in turn, 25 at a
-time, so that a machine whose speed drifts (a shared one) slows them alike. Per stage: p50 and p99 in ms. Also the networks' achieved GFLOP/s (their
-convolutions' operations per forward pass / the forward's median time) beside this
-machine's peak measured in the same run by a large float32 matrix product.
+time, so that a machine whose speed drifts (a shared one) slows them alike. Per stage:
+p50 and p99 in ms. Also the networks' achieved GFLOP/s (their convolutions' operations
+per forward pass / the forward's median time) beside this machine's peak measured in
+the same run by a large float32 matrix product.
 """
 
 from __future__ import annotations

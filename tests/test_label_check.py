@@ -41,4 +41,4 @@ def test_an_unknown_design_or_a_label_off_the_image_is_an_error():
     with pytest.raises(ValueError, match="no label design"):
         check_label(_image(None), CORNERS, DESIGNS, expected="z")
     with pytest.raises(ValueError, match="not inside the image"):
-        check_label(_image(None), CORNERS + [300, 0], DESIGNS, expected="a")
+        check_label(_image(None), CORNERS + np.array([300.0, 0.0]), DESIGNS, expected="a")
