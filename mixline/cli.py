@@ -893,12 +893,44 @@ def cmd_cell(args: argparse.Namespace, cell: Cell, catalogue: Catalogue) -> dict
     }
     if args.out:
         _cell_sheet(args.out, records)
+        _cell_histograms(args.out / "histograms.png", records)
         atomic_write_text(
             args.out / "summary.json", _dumps({k: v for k, v in out.items() if k != "trials"})
         )
     if args.json:
         atomic_write_text(args.json, _dumps(out))
     return out
+
+
+def _cell_histograms(path: Path, records: list[dict], bins: int = 20) -> None:
+    """histograms.png: the label's true position and angle errors per axis, and the
+    angles as the sticker read them (counts per bin; lines, one per axis)."""
+    import cv2
+
+    from train.curves import line_panel
+
+    def values(key, measured=False):
+        rows = [(r["measured"] or {}) if measured else r for r in records]
+        v = np.array([x[key] for x in rows if x.get(key) is not None])
+        return v if v.size else np.zeros((1, 3))
+
+    def panel(title, v, names, top, unit):
+        edges = np.linspace(0.0, max(top, 1e-6), bins + 1)
+        centres = (edges[:-1] + edges[1:]) / 2
+        series = {n: np.histogram(v[:, k], edges)[0].astype(float) for k, n in enumerate(names)}
+        return line_panel(title, centres, series, log=False, lo=0.0, xlabel=f"|error| {unit}")
+
+    position = values("position_error_mm")
+    angle, read = values("angle_error_deg"), values("angle_error_deg", measured=True)
+    top = float(max(angle.max(), read.max()))  # the two angle panels on one scale
+    image = np.hstack(
+        [
+            panel("true position error", position, ["x", "y", "z"], float(position.max()), "mm"),
+            panel("true angle error", angle, ["Rz", "Ry", "Rx"], top, "deg"),
+            panel("angle error, as the sticker reads it", read, ["Rz", "Ry", "Rx"], top, "deg"),
+        ]
+    )
+    cv2.imwrite(str(path), image)
 
 
 def _cell_sheet(out: Path, records: list[dict], n: int = 25) -> None:
@@ -955,8 +987,9 @@ def _cell_text(out: dict) -> str:
             lines.append(f"  {truth:<9}" + " ".join(f"{n:>5}" for n in row_.values()))
     c = out["cycle"]
     lines.append(
-        f"cycle: locate and targets {c['locate_ms_median']:.0f} ms, "
-        f"the arm's moves {c['motion_s_median']:.2f} s (medians)"
+        f"per unit: locate and targets {c['locate_ms_median']:.0f} ms (worst "
+        f"{c['locate_ms_max']:.0f} ms), the arm's moves {c['motion_s_median']:.2f} s "
+        f"(shortest {c['motion_s_min']:.2f} s)"
     )
     return "\n".join(lines)
 

@@ -585,13 +585,21 @@ def summarise(records: list[dict]) -> dict:
         "budget": {
             n: summary([e for r in records if (e := _as_errors(r["budget"][n]))]) for n in names
         },
-        "cycle": {
-            "locate_ms_median": float(np.median([r["locate_ms"] for r in records])),
-            "motion_s_median": float(np.median([r["motion_s"] for r in records])),
-        }
-        if records
-        else None,
+        "cycle": _cycle(records) if records else None,
         "paper": PAPER,
+    }
+
+
+def _cycle(records: list[dict]) -> dict:
+    """Per unit: the pipeline's time (locate and every target) and the arm's moves to
+    its targets; recognition stalls nothing while its worst is below the shortest move."""
+    ms = np.array([r["locate_ms"] for r in records])
+    moves = np.array([r["motion_s"] for r in records if r["motion_s"] > 0] or [np.nan])
+    return {
+        "locate_ms_median": float(np.median(ms)),
+        "locate_ms_max": float(ms.max()),
+        "motion_s_median": float(np.nanmedian(moves)),
+        "motion_s_min": float(np.nanmin(moves)),
     }
 
 
