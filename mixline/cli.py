@@ -966,8 +966,9 @@ def _cell_text(out: dict) -> str:
         return f"  {name:<22}{position:<24}{angle:<24}{worst}"
 
     lines = [
-        f"{len(out['trials'])} units, {100 * out['located']:.0f} % located; the label target "
-        "in the inspection camera against its preset",
+        f"{len(out['trials'])} units, {100 * out['located']:.0f} % located, "
+        f"{100 * out['label_sent']:.0f} % with the label target sent; that target in the "
+        "inspection camera against its preset",
         f"  {'':<22}{'mean (x, y, z) mm':<24}{'mean (Rz, Ry, Rx) deg':<24}worst",
         row("true error", out),
         row("sticker's measurement", out["measured"]),
@@ -985,6 +986,11 @@ def _cell_text(out: dict) -> str:
         )
         for truth, row_ in labels["matrix"].items():
             lines.append(f"  {truth:<9}" + " ".join(f"{n:>5}" for n in row_.values()))
+    if out["not_sent"]:
+        lines.append(
+            "targets not sent: "
+            + ", ".join(f"{n} ({why})" for why, n in sorted(out["not_sent"].items()))
+        )
     c = out["cycle"]
     lines.append(
         f"per unit: locate and targets {c['locate_ms_median']:.0f} ms (worst "

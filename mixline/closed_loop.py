@@ -579,6 +579,11 @@ def summarise(records: list[dict]) -> dict:
         **{k: v for k, v in s.items() if k != "n"},
         "n_targets_measured": s["n"],
         "located": sum(r["located"] for r in records) / len(records) if records else None,
+        "label_sent": sum(bool(r["targets"] and r["targets"][0]["sent"]) for r in records)
+        / len(records)
+        if records
+        else None,
+        "not_sent": _not_sent(records),
         "measured": summary(measured),
         "all_targets": summary(every),
         "labels": label_confusion(records),
@@ -588,6 +593,18 @@ def summarise(records: list[dict]) -> dict:
         "cycle": _cycle(records) if records else None,
         "paper": PAPER,
     }
+
+
+def _not_sent(records: list[dict]) -> dict[str, int]:
+    """Why targets of located units were not sent (out of reach, mostly), counted."""
+    from collections import Counter
+
+    reasons = Counter()
+    for r in records:
+        for t in r["targets"]:
+            if not t["sent"]:
+                reasons[t.get("reason", "").split(":")[0] or "unknown"] += 1
+    return dict(reasons)
 
 
 def _cycle(records: list[dict]) -> dict:
