@@ -846,7 +846,7 @@ def cmd_cell(args: argparse.Namespace, cell: Cell, catalogue: Catalogue) -> dict
         "inspect": not args.no_inspect,
         "label_rates": list(rates),
         "model": str(args.model or ""),
-        "config": str(Path(args.config).resolve()),
+        "config": _file_digest(args.config),  # the same settings, wherever the clone is
     }
     records: list[dict] = []
     if args.out:
@@ -900,6 +900,16 @@ def cmd_cell(args: argparse.Namespace, cell: Cell, catalogue: Catalogue) -> dict
     if args.json:
         atomic_write_text(args.json, _dumps(out))
     return out
+
+
+def _file_digest(path: Path) -> str:
+    """sha256 of a file's bytes (16 hex digits); UsageError if it cannot be read."""
+    import hashlib
+
+    try:
+        return hashlib.sha256(Path(path).read_bytes()).hexdigest()[:16]
+    except OSError as exc:
+        raise UsageError(f"cannot read {path}: {exc.strerror}") from None
 
 
 def _cell_histograms(path: Path, records: list[dict], bins: int = 20) -> None:
