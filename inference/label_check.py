@@ -68,7 +68,9 @@ def check_label(
     image_corners_px (4, 2): where the label's texture corners (its top-left, top-right,
     bottom-right, bottom-left as printed) should be. designs: name -> texture (h, w, 3)
     uint8; expected: the unit's own design's name. sticker_corners_px (4, 2): the
-    sticker's square, masked out (it covers the label's centre)."""
+    sticker's square, masked out with a margin of search_px (it covers the label's
+    centre, and its edges would correlate with a label's lines wherever the template
+    is tried)."""
     if expected not in designs:
         raise ValueError(f"no label design {expected!r} among {sorted(designs)}")
     image = np.asarray(image_rgb, np.float32)
@@ -84,9 +86,12 @@ def check_label(
     # The template: the label's area without the sticker, shrunk a little off its edges.
     mask = np.zeros((h, w), np.uint8)
     cv2.fillConvexPoly(mask, np.round(quad).astype(np.int32), 1)
-    if sticker_corners_px is not None:
-        cv2.fillConvexPoly(mask, np.round(sticker_corners_px).astype(np.int32), 0)
     mask = cv2.erode(mask, np.ones((5, 5), np.uint8))
+    if sticker_corners_px is not None:  # wherever the search puts the template
+        sticker = np.zeros_like(mask)
+        cv2.fillConvexPoly(sticker, np.round(sticker_corners_px).astype(np.int32), 1)
+        grow = np.ones((2 * search_px + 5, 2 * search_px + 5), np.uint8)
+        mask &= 1 - cv2.dilate(sticker, grow)
     x0, y0 = lo + search_px
     x1, y1 = hi - search_px
     m = mask[y0:y1, x0:x1].astype(np.float32)
@@ -101,7 +106,9 @@ def check_label(
         warped = _warp(texture.astype(np.float32) / 255.0, corners, quad, (w, h)).mean(axis=2)
         template = warped[y0:y1, x0:x1]
         ncc = cv2.matchTemplate(window, template, cv2.TM_CCOEFF_NORMED, mask=m)
-        scores[name] = float(np.nanmax(ncc)) if np.isfinite(ncc).any() else -1.0
+        # Over a flat patch the normalisation divides by nearly nothing: no evidence.
+        ncc = np.where(np.isfinite(ncc) & (np.abs(ncc) <= 1.0), ncc, 0.0)
+        scores[name] = float(ncc.max())
     best = max(scores, key=scores.get)
     if scores[best] < MIN_NCC:
         return LabelVerdict("missing", None, scores, spread)
