@@ -379,6 +379,9 @@ class CellSim:
         sample=None,
         label_state="present",
     ) -> dict:
+        """One set of sources on one trial's unit: the location from the corners (the
+        network's or the exact ones), each target sent, reached and its error; with
+        ``sample``, the inspection images and their checks too."""
         from inference.robot_sim import JOINT_SPEED_DEG_S
 
         if seen is None:
@@ -392,7 +395,10 @@ class CellSim:
         corners = found if sources.corners else replace(found, uv_px=exact, score=np.ones(4))
         loc = locator.from_corners(corners, seen)
         out = {"located": loc.located, "reason": loc.reason, "targets": []}
-        out["locate_ms"] = float(loc.timing_ms.get("total", 0.0))
+        # The whole pipeline's time: the network's stages (run once for every set of
+        # sources, in corners()) and the rest.
+        network_ms = sum(found.timing_ms.get(k, 0.0) for k in ("preprocess", "network", "decode"))
+        out["locate_ms"] = float(network_ms + loc.timing_ms.get("total", 0.0))
         if not loc.located:
             return out
         targets = {t.name: t for t in product.targets}
