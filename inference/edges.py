@@ -294,16 +294,23 @@ class _Linear:
         pose and eliminated (Schur complement): the pose then takes from the edges what
         such offsets cannot fake, their directions and where they meet."""
         W = self.w / self.scale**2
-        H = self.Je.T @ (W[:, None] * self.Je) + self.Jp.T @ self.Jp
-        g = self.Je.T @ (W * self.e) + self.Jp.T @ self.rp
-        if which is not None and bias_px > 0:
-            for k in np.unique(which):
-                on = which == k
-                s = W[on] @ self.Je[on]
-                c = W[on].sum() + 1.0 / bias_px**2
-                H = H - np.outer(s, s) / c
-                g = g - s * (W[on] @ self.e[on]) / c
-        return H, g
+        J_hat = self.less_edge_shares(which, bias_px)
+        H = J_hat.T @ (W[:, None] * self.Je) + self.Jp.T @ self.Jp
+        return H, J_hat.T @ (W * self.e) + self.Jp.T @ self.rp
+
+    def less_edge_shares(self, which: np.ndarray | None, bias_px: float) -> np.ndarray:
+        """Je (N, 6) with each point's edge's share taken off, sum_k W_k J_k / (sum_k W_k
+        + 1 / bias_px^2) over the edge's points: with the edges' offsets eliminated, the
+        step is linear in the residuals through these rows (H = J_hat^T W Je, g = J_hat^T
+        W e). Je itself without offsets (which None or bias_px 0)."""
+        if which is None or bias_px <= 0:
+            return self.Je
+        W = self.w / self.scale**2
+        J_hat = self.Je.copy()
+        for k in np.unique(which):
+            on = which == k
+            J_hat[on] -= (W[on] @ self.Je[on]) / (W[on].sum() + 1.0 / bias_px**2)
+        return J_hat
 
 
 def _linearise(T, obs: _Observed, prior, r, K, dist, corner_sigma_px) -> _Linear:
@@ -332,13 +339,8 @@ def _covariance(lin: _Linear, which: np.ndarray, bias_px: float) -> np.ndarray:
     prior as itself."""
     H, _ = lin.normal_equations(which, bias_px)
     W = lin.w / lin.scale**2
-    # The step is linear in the residuals: g = sum_i W_i Jhat_i e_i + Jp^T rp, where
-    # Jhat_i is J_i less its edge's share (the eliminated offsets').
-    J_hat = lin.Je.copy()
-    for k in np.unique(which):
-        on = which == k
-        if bias_px > 0:
-            J_hat[on] -= (W[on] @ lin.Je[on]) / (W[on].sum() + 1.0 / bias_px**2)
+    # The step is linear in the residuals: g = sum_i W_i Jhat_i e_i + Jp^T rp.
+    J_hat = lin.less_edge_shares(which, bias_px)
     M = J_hat.T @ ((W**2 * lin.scale**2)[:, None] * J_hat) + lin.Jp.T @ lin.Jp
     for k in np.unique(which):
         s = W[which == k] @ J_hat[which == k]
