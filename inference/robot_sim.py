@@ -22,7 +22,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from inference.robot_link import LinkReader, Slot, Snapshot, heartbeat_age_s
-from mixline.robot import Robot, repeatability_sigma_mm
+from mixline.robot import Robot, reached_flange
 
 #: A joint's speed when the cell config gives none, deg/s (a mid-size arm's slower axes).
 JOINT_SPEED_DEG_S = 120.0
@@ -182,9 +182,7 @@ class RobotSim:
         return ik.joints_rad, ""
 
     def _arrive(self, update: int, slot: Slot, _done: float, started_s: float, now_s) -> None:
-        sigma = repeatability_sigma_mm(self.robot.repeatability_mm)
-        reached = slot.T_base_robot.copy()
-        reached[:3, 3] += self.rng.normal(0.0, sigma, 3)
+        reached = reached_flange(slot.T_base_robot, self.robot.repeatability_mm, self.rng)
         error = float(np.linalg.norm(reached[:3, 3] - slot.T_base_robot[:3, 3]))
         arrival = Arrival(
             update, slot.product, slot.target, self.report.cycles, now_s - started_s, error, reached

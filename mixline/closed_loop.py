@@ -43,7 +43,7 @@ from mixline import se3
 from mixline.cell import Cell
 from mixline.config import Catalogue, Product
 from mixline.identify import identify
-from mixline.robot import repeatability_sigma_mm
+from mixline.robot import reached_flange
 
 #: The sticker's face lies this far outside the target's (data_synth.meshes.sticker_parts):
 #: the target's origin is this far along the sticker's z.
@@ -123,18 +123,6 @@ def target_error(
     rpy = se3.rpy_from_R(T_cam_target[:3, :3]) - se3.rpy_from_R(T_eih_target[:3, :3])
     d_rpy = np.abs((rpy + np.pi) % (2 * np.pi) - np.pi)
     return d_xyz, np.degrees(d_rpy)
-
-
-def reached_flange(
-    T_base_robot: np.ndarray, repeatability_mm: float, rng: np.random.Generator | None
-) -> np.ndarray:
-    """Where the arm's flange ends up when sent to T_base_robot (4, 4), mm: off by its
-    repeatability per axis (mixline.robot.repeatability_sigma_mm), or exactly there
-    when rng is None."""
-    reached = np.array(T_base_robot, float)
-    if rng is not None:
-        reached[:3, 3] += rng.normal(0.0, repeatability_sigma_mm(repeatability_mm), 3)
-    return reached
 
 
 def T_cam_target_reached(

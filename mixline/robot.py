@@ -30,6 +30,17 @@ def repeatability_sigma_mm(repeatability_mm: float) -> float:
     return repeatability_mm / 3.615
 
 
+def reached_flange(
+    T_base_robot: np.ndarray, repeatability_mm: float, rng: np.random.Generator | None
+) -> np.ndarray:
+    """Where the arm's flange ends up when sent to T_base_robot (4, 4), mm: off by its
+    repeatability per axis (repeatability_sigma_mm), or exactly there when rng is None."""
+    reached = np.array(T_base_robot, float)
+    if rng is not None:
+        reached[:3, 3] += rng.normal(0.0, repeatability_sigma_mm(repeatability_mm), 3)
+    return reached
+
+
 class UnsupportedArmError(ValueError):
     """The D-H table is not of the shape the closed-form IK solves (checked on construction)."""
 

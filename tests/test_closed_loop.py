@@ -11,12 +11,11 @@ from mixline.closed_loop import (
     NONE,
     T_cam_target_reached,
     light_screen,
-    reached_flange,
     summary,
     target_error,
 )
 from mixline.config import load_catalogue
-from mixline.robot import repeatability_sigma_mm
+from mixline.robot import reached_flange, repeatability_sigma_mm
 
 CELL = Cell.load()
 CATALOGUE = load_catalogue()
