@@ -893,6 +893,7 @@ def cmd_cell(args: argparse.Namespace, cell: Cell, catalogue: Catalogue) -> dict
     }
     if args.out:
         _cell_sheet(args.out, records)
+        _cell_table(args.out / "trials.csv", records)
         _cell_histograms(args.out / "histograms.png", records)
         atomic_write_text(
             args.out / "summary.json", _dumps({k: v for k, v in out.items() if k != "trials"})
@@ -910,6 +911,43 @@ def _file_digest(path: Path) -> str:
         return hashlib.sha256(Path(path).read_bytes()).hexdigest()[:16]
     except OSError as exc:
         raise UsageError(f"cannot read {path}: {exc.strerror}") from None
+
+
+def _cell_table(path: Path, records: list[dict]) -> None:
+    """trials.csv: the paper's Table 3 row by row, one unit a row: the label target's
+    true error (dx, dy, dz mm | dRz, dRy, dRx deg), the sticker's reading of it, the
+    label check, the times; empty cells where the target was not reached."""
+    import csv
+    import io
+
+    from mixline.fileio import atomic_write_text
+
+    axes = ["dx_mm", "dy_mm", "dz_mm", "dRz_deg", "dRy_deg", "dRx_deg"]
+
+    def six(e):
+        if not e or e.get("position_error_mm") is None:
+            return [""] * 6
+        return [f"{v:.3f}" for v in [*e["position_error_mm"], *e["angle_error_deg"]]]
+
+    f = io.StringIO()
+    w = csv.writer(f, lineterminator="\n")
+    w.writerow(
+        ["trial", "product", "located", "reason", "target", *axes]
+        + [f"sticker_{a}" for a in axes]
+        + ["label", "label_verdict", "locate_ms", "motion_s"]
+    )
+    for r in records:
+        label = r["label"]
+        w.writerow(
+            [
+                *(r["index"], r["product"], int(r["located"]), r["reason"], r["target"] or ""),
+                *six(r),
+                *six(r["measured"]),
+                *(label["truth"], label["verdict"] or ""),
+                *(f"{r['locate_ms']:.1f}", f"{r['motion_s']:.2f}"),
+            ]
+        )
+    atomic_write_text(path, f.getvalue())
 
 
 def _cell_histograms(path: Path, records: list[dict], bins: int = 20) -> None:
@@ -982,6 +1020,7 @@ def _cell_text(out: dict) -> str:
         f"  {'':<22}{'mean (x, y, z) mm':<24}{'mean (Rz, Ry, Rx) deg':<24}worst",
         row("true error", out),
         row("sticker's measurement", out["measured"]),
+        row("the sticker's own error", out["sticker_error"]),
         row("every target, true", out["all_targets"]),
         row(f"paper ({out['paper']['trials']} trials)", out["paper"]),
     ]

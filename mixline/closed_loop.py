@@ -229,7 +229,9 @@ class TargetResult:
     """One target of one trial under one set of sources: sent (reachable, located),
     its true error (d_xyz mm (3,), d_rpy deg (3,)) or None, the flange reached and the
     joint motion's time from the previous pose, s. With the inspection image taken:
-    the error as the sticker measures it (or why it could not), and the image."""
+    the error as the sticker measures it (or why it could not), the sticker's own
+    error (its pose against the target's true pose in the camera, same axes), and the
+    image."""
 
     name: str
     sent: bool
@@ -239,6 +241,7 @@ class TargetResult:
     reason: str = ""
     measured: tuple[np.ndarray, np.ndarray] | None = None
     measure_problem: str = ""
+    sticker_error: tuple[np.ndarray, np.ndarray] | None = None
     image: np.ndarray | None = None
     label: str | None = None
     label_verdict: str | None = None
@@ -466,6 +469,10 @@ class CellSim:
             return
         T_cam_target = se3.compose(T_cam_sticker, se3.translation([0.0, 0.0, STICKER_DEPTH_MM]))
         result.measured = target_error(T_cam_target, target.T_eih_target.T)
+        T_cam_target_true = T_cam_target_reached(
+            self.truth, result.T_base_robot_reached, sample.T_base_object, target.T_object_target.T
+        )
+        result.sticker_error = target_error(T_cam_target, T_cam_target_true)
 
 
 #: The paper's Table 3 (cell.md): 15 trials, the label target, (x, y, z) mm and (Rz, Ry, Rx) deg.
@@ -507,6 +514,7 @@ def trial_json(trial: dict, sources: Sources = ALL) -> dict:
             "sent": t.sent,
             **(_errors_json(t.error) or {}),
             "measured": _errors_json(t.measured),
+            "sticker_error": _errors_json(t.sticker_error),
             **({"measure_problem": t.measure_problem} if t.measure_problem else {}),
             **({"reason": t.reason} if t.reason else {}),
             **({"label": {"truth": t.label, "verdict": t.label_verdict}} if t.label else {}),
@@ -526,6 +534,7 @@ def trial_json(trial: dict, sources: Sources = ALL) -> dict:
         "position_error_mm": None if first is None else first.get("position_error_mm"),
         "angle_error_deg": None if first is None else first.get("angle_error_deg"),
         "measured": None if first is None else first["measured"],
+        "sticker_error": None if first is None else first["sticker_error"],
         "label": {
             "truth": trial["label"],
             "verdict": None if first is None else first.get("label", {}).get("verdict"),
@@ -562,10 +571,12 @@ def _as_errors(d: dict | None) -> tuple[np.ndarray, np.ndarray] | None:
 
 def summarise(records: list[dict]) -> dict:
     """The run's summary from its trial records (trial_record): the paper's target's
-    true errors (summary's keys at the top), ``measured`` (the sticker's), every
-    target's, the label check, the error budget, the cycle's times."""
+    true errors (summary's keys at the top), ``measured`` (the sticker's reading against
+    the preset), ``sticker_error`` (that reading against the truth: the measurement's own
+    error), every target's, the label check, the error budget, the cycle's times."""
     true = [e for r in records if (e := _as_errors(r))]
     measured = [e for r in records if (e := _as_errors(r["measured"]))]
+    sticker = [e for r in records if (e := _as_errors(r.get("sticker_error")))]
     every = [e for r in records for t in r["targets"] if t["sent"] and (e := _as_errors(t))]
     names = list(records[0]["budget"]) if records else []
     s = summary(true)
@@ -579,6 +590,7 @@ def summarise(records: list[dict]) -> dict:
         else None,
         "not_sent": _not_sent(records),
         "measured": summary(measured),
+        "sticker_error": summary(sticker),
         "all_targets": summary(every),
         "labels": label_confusion(records),
         "budget": {

@@ -117,6 +117,8 @@ def test_with_every_source_off_the_loop_closes_and_the_sticker_agrees(sim):
     label = trial["results"]["all"]["targets"][0]
     assert label.sent and label.image is not None and label.measured is not None
     assert np.all(np.abs(label.measured[0][:2] - label.error[0][:2]) < 0.3)
+    # The sticker's own error: its reading against the true pose, the same across the view.
+    assert label.sticker_error is not None and np.all(label.sticker_error[0][:2] < 0.3)
     assert trial["label"] == label.label == "present" and label.label_verdict == "present"
 
 
@@ -154,3 +156,42 @@ def test_an_out_folder_of_another_run_is_refused(tmp_path, capsys):
     (tmp_path / "run.json").write_text('{"seed": 5}')
     assert main(["cell", "--out", str(tmp_path)]) == 2
     assert "holds another run" in capsys.readouterr().err
+
+
+def test_the_trials_table_has_a_row_per_unit_with_the_papers_columns(tmp_path):
+    import csv
+
+    from mixline.cli import _cell_table
+
+    reached = {
+        "index": 0,
+        "product": "compact-700",
+        "located": True,
+        "reason": "",
+        "target": "front-label",
+        "position_error_mm": [0.5, 1.25, 2.0],
+        "angle_error_deg": [0.1, 0.2, 0.3],
+        "measured": {"position_error_mm": [0.5, 1.0, 2.0], "angle_error_deg": [0.1, 1.9, 1.5]},
+        "label": {"truth": "missing", "verdict": "missing"},
+        "locate_ms": 41.26,
+        "motion_s": 1.5,
+    }
+    lost = {
+        **reached,
+        "index": 1,
+        "located": False,
+        "reason": "corners not found: TL, TR",
+        "target": None,
+        "position_error_mm": None,
+        "angle_error_deg": None,
+        "measured": None,
+        "label": {"truth": "present", "verdict": None},
+        "motion_s": 0.0,
+    }
+    _cell_table(tmp_path / "t.csv", [reached, lost])
+    rows = list(csv.DictReader(open(tmp_path / "t.csv")))
+    assert [r["trial"] for r in rows] == ["0", "1"]
+    assert float(rows[0]["dy_mm"]) == 1.25 and float(rows[0]["dRx_deg"]) == 0.3
+    assert float(rows[0]["sticker_dRy_deg"]) == 1.9 and rows[0]["label_verdict"] == "missing"
+    assert rows[1]["located"] == "0" and rows[1]["dx_mm"] == "" and rows[1]["sticker_dx_mm"] == ""
+    assert rows[1]["reason"] == "corners not found: TL, TR"
