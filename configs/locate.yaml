@@ -15,4 +15,9 @@ outline_search_px: 2.0    # how far (working pixels) from the first pose the out
 max_tilt_deg: 2.0         # a unit tilted more is not seated flat: no targets
 size_tolerance_mm: 15.0   # the top plate as measured vs the product type's width and depth
 height_tolerance_mm: 10.0 # the outline's pose: the plate's height above the belt vs the type's
-min_corners: 2            # fewer found: no targets (the plane pose needs 2)
+# Fewer corners found: no targets. The plane pose and the outline fit can place a unit
+# from 2, but from 2 the outline alone holds the pose and the far side is extrapolated:
+# on 72 held-out units with a corner hidden (seed 5, an occluder in every image) the
+# two worst errors (5.7 and 3.6 mm) came from 2 corners, and with 3 the 99th percentile
+# fell from 4.2 to 2.2 mm (0.76 to 0.26 deg), 83 % of those units still placed.
+min_corners: 3

@@ -53,14 +53,6 @@ EDGES = (
     ("left", (0, 0), (0, 1), (-1, 0)),
 )
 Z_UP = np.array([0.0, 0.0, 1.0])
-
-
-def corner_edges(k: int) -> tuple[str, str]:
-    """The names of the two EDGES that meet at corner k (0..3: TL, TR, BR, BL)."""
-    at = ((0, 1), (1, 1), (1, 0), (0, 0))[k]
-    return tuple(name for name, a, b, _ in EDGES if at in (a, b))
-
-
 #: Huber's threshold, in robust standard deviations of the edge residuals.
 HUBER_K = 1.5
 #: The residual scale is never taken below this (px): exact edges would weigh too much.

@@ -31,7 +31,7 @@ import numpy as np
 from pydantic import Field
 
 from inference.decode import THRESHOLD, decode
-from inference.edges import EdgeFit, corner_edges, refine_pose
+from inference.edges import EdgeFit, refine_pose
 from inference.pose import (
     PoseError,
     PoseEstimate,
@@ -74,7 +74,7 @@ class LocateConfig(Strict):
     max_tilt_deg: Annotated[float, Field(gt=0)] = 2.0
     size_tolerance_mm: Annotated[float, Field(gt=0)] = 15.0
     height_tolerance_mm: Annotated[float, Field(gt=0)] = 10.0
-    min_corners: Annotated[int, Field(ge=2, le=4)] = 2
+    min_corners: Annotated[int, Field(ge=2, le=4)] = 3
 
 
 def load_locate_config(path: Path | str = CONFIG_DIR / "locate.yaml") -> tuple[LocateConfig, Path]:
@@ -219,24 +219,6 @@ def quad_problem(uv_px: np.ndarray) -> str:
     return ""
 
 
-def unheld_corner(points: dict[str, int], found: np.ndarray) -> str:
-    """ "" or why an outline fit is not to be trusted: a corner not found (found (4,)
-    bool, TL, TR, BR, BL) where one of the two edges meeting at it was not seen at all
-    (points: the fit's points per edge). Then nothing near that corner holds the pose:
-    it is extrapolated from the far corners and one edge. On 72 held-out units with a
-    corner hidden (seed 5, an occluder in every image), such units made the tail: the
-    99th percentile of the position error was 4.2 mm with them and 1.7 mm without
-    (they were 23 of the 71 located)."""
-    for k in np.flatnonzero(~np.asarray(found, bool)):
-        unseen = [e for e in corner_edges(int(k)) if points.get(e, 0) == 0]
-        if unseen:
-            return (
-                f"{CORNER_NAMES[k]} not found and the {unseen[0]} edge next to it not seen: "
-                f"the pose near {CORNER_NAMES[k]} would rest on the far corners alone"
-            )
-    return ""
-
-
 class Locator:
     """The locate pipeline for one cell (module docstring).
 
@@ -359,11 +341,6 @@ class Locator:
                 outline_problem = self._fit_outline(loc, found, product, seen, ideal, sigma)
                 if outline_problem and cfg.pose == "edges":
                     loc.reason = f"the top plate's outline: {outline_problem}"
-                    return
-                if "edges" in loc.poses and (
-                    hole := unheld_corner(loc.poses["edges"].outline["points"], loc.found)
-                ):
-                    loc.reason = hole
                     return
             six_dof = loc.poses.get("edges") or loc.poses.get("pnp")
             if six_dof is not None:

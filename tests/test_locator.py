@@ -1,7 +1,6 @@
 """The locate pipeline around the network: input checks, coordinate mapping, checks,
 pose choice and targets, with a stand-in network whose peaks are placed by hand."""
 
-import cv2
 import numpy as np
 import pytest
 from plate_image import render_plate
@@ -13,7 +12,6 @@ from inference.locator import (
     as_grey,
     image_camera,
     quad_problem,
-    unheld_corner,
 )
 from mixline import se3
 from mixline.camera import scaled_camera
@@ -155,38 +153,25 @@ def test_missing_corners():
     assert not none.located and none.reason.startswith("no unit") and none.targets == []
 
 
-def test_a_hidden_corner_needs_both_its_edges_seen():
-    every = {"back": 150, "right": 50, "front": 140, "left": 55}
-    assert unheld_corner(every, np.array([True, True, True, False])) == ""
-    no_front = every | {"front": 0}
-    assert unheld_corner(no_front, np.ones(4, bool)) == ""  # every corner found
-    assert unheld_corner(no_front, np.array([True, True, True, False])).startswith(
-        "BL not found and the front edge next to it not seen"
-    )
-    assert unheld_corner(no_front, np.array([False, True, True, True])) == ""  # TL: back, left
-    assert "TR not found and the back edge" in unheld_corner(
-        every | {"back": 0}, np.array([True, False, True, True])
-    )
-
-
-def test_a_hidden_corner_whose_edge_is_hidden_too_gets_no_targets():
-    """BL not found. With the front edge in the image the outline fit places the unit
-    from three corners; with the front edge painted over as well, no targets."""
+def test_the_outline_places_a_unit_from_three_corners_not_from_two():
+    """BL not found: the outline fit places the unit from the other three. BR not found
+    as well: by default (min_corners 3) no targets; with min_corners 2, the outline
+    fit places it from two."""
     T = _unit(xy=(20.0, -20.0), yaw_deg=28.0)
     image = render_plate(LARGE, T, WORK.K, WORK.dist, (WORK.width_px, WORK.height_px))
     image = (image * 255).round().astype(np.uint8)
     uv = list(_seen(T))
     uv[3] = None
-    seen = Locator(CELL, PeaksAt(uv)).locate(image, LARGE)
-    assert seen.located and seen.pose_method == "edges"
-    assert seen.reason == "from 3 corners (BL not found)"
-    assert se3.pose_difference(seen.T_eth_object, T)[0] < 0.5
-    front = np.linspace([LARGE.width_mm, 0.0, 0.0], [0.0, 0.0, 0.0], 20)
-    band = WORK.project(se3.transform_points(T, front)).round().astype(np.int32)
-    cv2.polylines(image, [band], False, int(image[0, 0]), thickness=30)
-    hidden = Locator(CELL, PeaksAt(uv)).locate(image, LARGE)
-    assert not hidden.located and hidden.targets == []
-    assert hidden.reason.startswith("BL not found and the front edge next to it not seen")
+    three = Locator(CELL, PeaksAt(uv)).locate(image, LARGE)
+    assert three.located and three.pose_method == "edges"
+    assert three.reason == "from 3 corners (BL not found)"
+    assert se3.pose_difference(three.T_eth_object, T)[0] < 0.5
+    uv[2] = None
+    two = Locator(CELL, PeaksAt(uv)).locate(image, LARGE)
+    assert not two.located and two.reason == "corners not found: BR, BL" and two.targets == []
+    loose = Locator(CELL, PeaksAt(uv), LocateConfig(min_corners=2)).locate(image, LARGE)
+    assert loose.located and loose.pose_method == "edges"
+    assert loose.reason == "from 2 corners (BR, BL not found)"
 
 
 def test_a_wrong_type_or_a_tilted_unit_gets_no_targets():
