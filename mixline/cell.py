@@ -152,3 +152,31 @@ def footprint_in_area(product: Product, T_belt_object: np.ndarray, area_mm: np.n
     xy = se3.transform_points(T_belt_object, product.top_plate_corners_mm)[:, :2]
     lo, hi = np.asarray(area_mm).T
     return bool(np.all(xy >= lo - 1e-9) and np.all(xy <= hi + 1e-9))
+
+
+def reach_map(
+    cell: Cell, product: Product, yaws_rad: np.ndarray, grid: int = 7
+) -> tuple[np.ndarray, np.ndarray]:
+    """Where the arm reaches a type's targets: the unit flat on the belt at each yaw
+    (yaws_rad (Y,)) and at grid x grid centres spread over the usable area, those whose
+    footprint fits inside it counted. Returns (placements (Y,) int, reached (Y, T) int:
+    placements where target t is reachable, the targets in the catalogue's order, each
+    solved as the arm visits them, product_targets)."""
+    yaws = np.asarray(yaws_rad, float).ravel()
+    if grid < 1:
+        raise ValueError(f"grid must be at least 1, got {grid}")
+    area = cell.usable_area_mm
+    T_eth_belt = se3.compose(se3.invert(cell.T_base_eth), cell.T_base_belt)
+    placements = np.zeros(len(yaws), int)
+    reached = np.zeros((len(yaws), len(product.targets)), int)
+    xs, ys = (np.linspace(lo, hi, grid) if grid > 1 else [(lo + hi) / 2] for lo, hi in area)
+    for i, yaw in enumerate(yaws):
+        for x in xs:
+            for y in ys:
+                T_belt_object = T_belt_object_on_belt(product, np.array([x, y]), float(yaw))
+                if not footprint_in_area(product, T_belt_object, area):
+                    continue
+                placements[i] += 1
+                sols = product_targets(cell, product, se3.compose(T_eth_belt, T_belt_object))
+                reached[i] += [s.reachable for s in sols]
+    return placements, reached

@@ -178,6 +178,51 @@ def cmd_cycle(args: argparse.Namespace, cell: Cell, catalogue: Catalogue) -> dic
     }
 
 
+def cmd_reach(args: argparse.Namespace, cell: Cell, catalogue: Catalogue) -> dict:
+    """The reach map (mixline.cell.reach_map) of one type or every type: per yaw, the
+    placements in the usable area and the share of them where each target is reached."""
+    from mixline.cell import reach_map
+
+    if args.grid < 1:
+        raise UsageError(f"--grid must be at least 1, got {args.grid}")
+    products = [_product(catalogue, args.product)] if args.product else catalogue.products
+    yaws_deg = np.arange(0.0, 360.0, args.yaw_step_deg)
+    out = {"yaw_deg": yaws_deg.tolist(), "grid": args.grid, "products": []}
+    for p in products:
+        placements, reached = reach_map(cell, p, np.radians(yaws_deg), args.grid)
+        share = reached / np.maximum(placements, 1)[:, None]
+        out["products"].append(
+            {
+                "product": p.name,
+                "placements": placements.tolist(),
+                "targets": {
+                    t.name: {
+                        "reached_share": share[:, k].tolist(),
+                        "overall": float(reached[:, k].sum() / max(placements.sum(), 1)),
+                    }
+                    for k, t in enumerate(p.targets)
+                },
+            }
+        )
+    return out
+
+
+def _reach_text(out: dict) -> str:
+    """The reach map as a table: % of placements reached, a column per yaw."""
+    yaws = out["yaw_deg"]
+    lines = [
+        f"share of placements (% of up to {out['grid']}x{out['grid']} in the usable area) "
+        "where the arm reaches each target, by the unit's yaw on the belt",
+        f"  {'yaw deg':<22}" + "".join(f"{y:>4.0f}" for y in yaws) + "   all",
+    ]
+    for p in out["products"]:
+        lines.append(f"{p['product']}")
+        for name, t in p["targets"].items():
+            row = "".join(f"{100 * v:>4.0f}" for v in t["reached_share"])
+            lines.append(f"  {name:<22}{row}  {100 * t['overall']:>3.0f} %")
+    return "\n".join(lines)
+
+
 def _product(catalogue: Catalogue, name: str):
     try:
         return catalogue.get(name)
@@ -242,6 +287,16 @@ def build_parser() -> argparse.ArgumentParser:
     cycle.add_argument("--y-mm", type=_finite, default=0.0, help="top-plate centre across the belt")
     cycle.add_argument("--yaw-deg", type=_finite, default=0.0, help="unit's x axis from the belt's")
     cycle.add_argument("--json", action="store_true", help="print JSON instead of a table")
+
+    reach = sub.add_parser(
+        "reach", help="where on the belt, at which yaw, the arm reaches each type's targets"
+    )
+    reach.add_argument("--product", help="one type (default: every type)")
+    reach.add_argument(
+        "--yaw-step-deg", type=_positive, default=15.0, help="yaws from 0 to 360 in these steps"
+    )
+    reach.add_argument("--grid", type=int, default=7, help="unit centres per side of the area")
+    reach.add_argument("--json", action="store_true", help="print JSON instead of a table")
 
     robot = sub.add_parser("robot", help="robot kinematics").add_subparsers(
         dest="robot_command", required=True, metavar="COMMAND"
@@ -1132,6 +1187,7 @@ def main(argv: list[str] | None = None) -> int:
                 "locate-eval": cmd_locate_eval,
                 "run-line": cmd_run_line,
                 "cell": cmd_cell,
+                "reach": cmd_reach,
             }[args.command]
             out = handler(args, cell, catalogue)
             if args.command == "locate":
@@ -1139,6 +1195,9 @@ def main(argv: list[str] | None = None) -> int:
                 return 0
             if args.command == "cell":
                 print(_cell_text(out))
+                return 0
+            if args.command == "reach" and not args.json:
+                print(_reach_text(out))
                 return 0
             if args.command == "cycle" and not args.json:
                 _print_cycle(out, catalogue)

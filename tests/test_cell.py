@@ -8,6 +8,7 @@ from mixline.cell import (
     footprint_in_area,
     gripper_pose,
     product_targets,
+    reach_map,
 )
 
 
@@ -137,3 +138,33 @@ def test_every_target_is_reachable_for_some_yaw(cell, catalogue, name):
         for s in product_targets(cell, product, T_eth_object_on_belt(cell, product, [0, 0], yaw)):
             reachable[s.name] |= s.reachable
     assert all(reachable.values()), reachable
+
+
+def test_the_reach_map_counts_placements_that_fit_and_targets_the_arm_reaches(cell, catalogue):
+    from dataclasses import replace
+
+    product = catalogue.get("compact-700")
+    yaws = np.radians([0.0, 90.0, 180.0])
+    # One centre per axis: the area's middle, where a 700 x 285 mm unit fits either way
+    # round in the 1300 x 1100 mm area.
+    placements, reached = reach_map(cell, product, yaws, grid=1)
+    assert placements.tolist() == [1, 1, 1]
+    direct = [
+        [
+            s.reachable
+            for s in product_targets(cell, product, T_eth_object_on_belt(cell, product, [0, 0], y))
+        ]
+        for y in (0, 90, 180)
+    ]
+    assert reached.tolist() == np.array(direct, int).tolist()
+    assert reached[2, 0] == 0  # the label at yaw 180 (the test above)
+    # The belt 3 m further away than the arm's reach: every placement, no target.
+    far = replace(cell, T_base_belt=se3.compose(se3.translation([3000.0, 0, 0]), cell.T_base_belt))
+    p_far, r_far = reach_map(far, product, yaws, grid=3)
+    assert p_far.sum() > 0 and r_far.sum() == 0
+    # Joints free to turn all the way: at least as much reached, never less.
+    free = np.tile(np.radians([-359.0, 359.0]), (6, 1))
+    loose = replace(cell, robot=replace(cell.robot, joint_limits_rad=free))
+    p3, r3 = reach_map(cell, product, yaws, grid=3)
+    p_loose, r_loose = reach_map(loose, product, yaws, grid=3)
+    assert (p_loose == p3).all() and (r_loose >= r3).all() and r_loose.sum() > r3.sum()

@@ -95,6 +95,8 @@ def test_cycle_prints_the_targets_of_the_paper_unit(capsys):
         (["identify", "--light-screen", "740,550"], "no product type within"),
         (["identify", "--light-screen", "700"], "expected 2"),
         (["targets", "--product", "nope", "--object-pose-json", "-"], "unknown product 'nope'"),
+        (["reach", "--product", "nope"], "unknown product 'nope'"),
+        (["reach", "--grid", "0"], "--grid must be at least 1"),
         (
             ["--cell", "/nonexistent/cell.yaml", "robot", "fk", "--joints-deg", "0,0,0,0,0,0"],
             "cannot read the file",
