@@ -9,8 +9,11 @@ corner_sigma_px: 0.5
 # The pose: pnp (the paper's, 6-DoF from the 4 corners), plane (on the belt: x, y, yaw
 # from 2 or more corners), edges (6-DoF, PnP's or the plane's refined on the top plate's
 # outline in the image; needs the outline), or auto: edges where the outline is found,
-# else plane. All that could be computed are reported.
-pose: auto
+# else plane. All that could be computed are reported. The cell uses edges: where the
+# outline fails its checks, the corners alone are not to be trusted either. In the
+# closed loop (250 units, seed 0) auto fell back on the plane for 2 units, and they
+# were the two worst labels (4.9 and 3.7 mm; the next 1.7 mm).
+pose: edges
 outline_search_px: 2.0    # how far (working pixels) from the first pose the outline is sought
 max_tilt_deg: 2.0         # a unit tilted more is not seated flat: no targets
 size_tolerance_mm: 15.0   # the top plate as measured vs the product type's width and depth

@@ -1075,7 +1075,7 @@ def _cell_text(out: dict) -> str:
         f"  {'':<22}{'mean (x, y, z) mm':<24}{'mean (Rz, Ry, Rx) deg':<24}worst",
         row("true error", out),
         row("sticker's measurement", out["measured"]),
-        row("the sticker's own error", out["sticker_error"]),
+        row("sticker's own error", out["sticker_error"]),
         row("every target, true", out["all_targets"]),
         row(f"paper ({out['paper']['trials']} trials)", out["paper"]),
     ]
