@@ -158,11 +158,8 @@ def test_an_out_folder_of_another_run_is_refused(tmp_path, capsys):
     assert "holds another run" in capsys.readouterr().err
 
 
-def test_the_trials_table_has_a_row_per_unit_with_the_papers_columns(tmp_path):
-    import csv
-
-    from mixline.cli import _cell_table
-
+def _two_records():
+    """A unit located and its label reached, and a unit not located (trial records)."""
     reached = {
         "index": 0,
         "product": "compact-700",
@@ -175,6 +172,9 @@ def test_the_trials_table_has_a_row_per_unit_with_the_papers_columns(tmp_path):
         "label": {"truth": "missing", "verdict": "missing"},
         "locate_ms": 41.26,
         "motion_s": 1.5,
+        "sticker_error": None,
+        "targets": [{"name": "front-label", "sent": True}],
+        "budget": {},
     }
     lost = {
         **reached,
@@ -187,7 +187,17 @@ def test_the_trials_table_has_a_row_per_unit_with_the_papers_columns(tmp_path):
         "measured": None,
         "label": {"truth": "present", "verdict": None},
         "motion_s": 0.0,
+        "targets": [],
     }
+    return reached, lost
+
+
+def test_the_trials_table_has_a_row_per_unit_with_the_papers_columns(tmp_path):
+    import csv
+
+    from mixline.cli import _cell_table
+
+    reached, lost = _two_records()
     _cell_table(tmp_path / "t.csv", [reached, lost])
     rows = list(csv.DictReader(open(tmp_path / "t.csv")))
     assert [r["trial"] for r in rows] == ["0", "1"]
@@ -195,3 +205,15 @@ def test_the_trials_table_has_a_row_per_unit_with_the_papers_columns(tmp_path):
     assert float(rows[0]["sticker_dRy_deg"]) == 1.9 and rows[0]["label_verdict"] == "missing"
     assert rows[1]["located"] == "0" and rows[1]["dx_mm"] == "" and rows[1]["sticker_dx_mm"] == ""
     assert rows[1]["reason"] == "corners not found: TL, TR"
+
+
+def test_the_summary_text_says_why_units_were_not_located():
+    from mixline.cli import _cell_text
+    from mixline.closed_loop import summarise
+
+    records = list(_two_records())
+    records[0]["targets"][0] |= {k: records[0][k] for k in ("position_error_mm", "angle_error_deg")}
+    text = _cell_text({"trials": records, **summarise(records)})
+    assert text.startswith("2 units, 50 % located, 50 % with the label target sent")
+    assert "not located: 1 (corners not found)" in text
+    assert "  missing      0     1     0" in text  # the label check's matrix row
