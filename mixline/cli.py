@@ -23,7 +23,6 @@ import json
 import os
 import re
 import sys
-from collections import Counter
 from pathlib import Path
 from typing import Any, NoReturn
 
@@ -1091,10 +1090,10 @@ def _cell_text(out: dict) -> str:
         )
         for truth, row_ in labels["matrix"].items():
             lines.append(f"  {truth:<9}" + " ".join(f"{n:>5}" for n in row_.values()))
-    # Why units were not located, by the reason's head ("corners not found", ...).
-    lost = Counter(r["reason"].split(":")[0] for r in out["trials"] if not r["located"])
-    if lost:
-        lines.append("not located: " + ", ".join(f"{n} ({why})" for why, n in lost.most_common()))
+    if out["not_located"]:
+        lines.append(
+            "not located: " + ", ".join(f"{n} ({why})" for why, n in out["not_located"].items())
+        )
     if out["not_sent"]:
         lines.append(
             "targets not sent: "

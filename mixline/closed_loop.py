@@ -416,7 +416,7 @@ class CellSim:
             error = target_error(T_ct, target.T_eih_target.T)
             result = TargetResult(target.name, True, error, reached, motion_s)
             if sample is not None:
-                self._inspect(result, sample, target)
+                self._inspect(result, sample, target, T_ct)
                 if target is product.targets[0] and result.image is not None:
                     result.label = label_state
                     result.label_verdict = self._check_label(result, product, target)
@@ -453,9 +453,10 @@ class CellSim:
         except ValueError as exc:
             return f"unchecked: {exc}"
 
-    def _inspect(self, result: TargetResult, sample, target) -> None:
+    def _inspect(self, result: TargetResult, sample, target, T_cam_target_true: np.ndarray) -> None:
         """The inspection image at the reached pose, and the target's pose in it as the
-        sticker gives it (the paper's measurement)."""
+        sticker gives it (the paper's measurement), against the preset and against its
+        true pose there (T_cam_target_true (4, 4), mm)."""
         from inference.sticker import StickerError, sticker_pose
 
         camera = self.truth.inspection
@@ -469,9 +470,6 @@ class CellSim:
             return
         T_cam_target = se3.compose(T_cam_sticker, se3.translation([0.0, 0.0, STICKER_DEPTH_MM]))
         result.measured = target_error(T_cam_target, target.T_eih_target.T)
-        T_cam_target_true = T_cam_target_reached(
-            self.truth, result.T_base_robot_reached, sample.T_base_object, target.T_object_target.T
-        )
         result.sticker_error = target_error(T_cam_target, T_cam_target_true)
 
 
@@ -588,6 +586,7 @@ def summarise(records: list[dict]) -> dict:
         / len(records)
         if records
         else None,
+        "not_located": _reason_heads(r["reason"] for r in records if not r["located"]),
         "not_sent": _not_sent(records),
         "measured": summary(measured),
         "sticker_error": summary(sticker),
@@ -601,16 +600,19 @@ def summarise(records: list[dict]) -> dict:
     }
 
 
-def _not_sent(records: list[dict]) -> dict[str, int]:
-    """Why targets of located units were not sent (out of reach, mostly), counted."""
+def _reason_heads(reasons) -> dict[str, int]:
+    """Reasons counted by their head, the text before the first colon ("corners not
+    found", "beyond the joint limits"), most frequent first."""
     from collections import Counter
 
-    reasons = Counter()
-    for r in records:
-        for t in r["targets"]:
-            if not t["sent"]:
-                reasons[t.get("reason", "").split(":")[0] or "unknown"] += 1
-    return dict(reasons)
+    return dict(Counter(why.split(":")[0] or "unknown" for why in reasons).most_common())
+
+
+def _not_sent(records: list[dict]) -> dict[str, int]:
+    """Why targets of located units were not sent (out of reach, mostly), counted."""
+    return _reason_heads(
+        t.get("reason", "") for r in records for t in r["targets"] if not t["sent"]
+    )
 
 
 def _cycle(records: list[dict]) -> dict:
