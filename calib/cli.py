@@ -142,7 +142,8 @@ def cmd_intrinsics(args) -> dict:
         _, buf = cv2.imencode(".png", coverage_image(detections, size))
         atomic_write_bytes(args.coverage, buf.tobytes())
     change = {"K": cal.K, "dist": cal.dist, "image_size": size}
-    return _write(args, {"board": board.spec, **cal.to_json()}, {("cameras", args.camera): change})
+    key = _intrinsics_key(args.camera)
+    return _write(args, {"board": board.spec, **cal.to_json()}, {key: change})
 
 
 def cmd_eye_in_hand(args) -> dict:
@@ -186,7 +187,7 @@ def cmd_eye_to_hand(args) -> dict:
         "residual_deg": r.residual_deg,
         "residual_mm": r.residual_mm,
     }
-    return _write(args, out, {("T_base_eth",): r.T_base_eth})
+    return _write(args, out, {_pose_key(args.camera): r.T_base_eth})
 
 
 def cmd_eye_to_hand_from_eih(args, T_robot_eih: np.ndarray) -> dict:
@@ -226,7 +227,7 @@ def cmd_eye_to_hand_from_eih(args, T_robot_eih: np.ndarray) -> dict:
         "residual_mm": r.residual_mm,
         "reprojection_rms_px": r.reprojection_rms_px,
     }
-    return _write(args, out, {("T_base_eth",): r.T_base_eth})
+    return _write(args, out, {_pose_key(args.camera): r.T_base_eth})
 
 
 def _block(key: str, T: np.ndarray, indent: str = "") -> str:
@@ -234,11 +235,60 @@ def _block(key: str, T: np.ndarray, indent: str = "") -> str:
     return f"{indent}{key}:\n{indent}  matrix:\n{rows}"
 
 
+def _pose_key(camera: str) -> tuple:
+    """The cell config's key of guidance camera ``camera``'s T_base_eth (the first's
+    is top-level, a further one's under extra_guidance)."""
+    return ("T_base_eth",) if camera == "guidance" else ("extra_guidance", camera, "T_base_eth")
+
+
+def _intrinsics_key(camera: str) -> tuple:
+    """The cell config's key of camera ``camera``'s K and dist: under cameras for the
+    first guidance and the inspection camera, under extra_guidance for a further one."""
+    if camera in ("guidance", "inspection"):
+        return ("cameras", camera)
+    return ("extra_guidance", camera, "camera")
+
+
+def _update_camera(body: str, value: dict, indent: str, path: Path, name: str) -> str:
+    """A camera block's text (its lines at ``indent``) with K and dist replaced."""
+    res = re.search(rf"^{indent}resolution_px: \[(\d+), (\d+)\]", body, re.M)
+    size = tuple(value["image_size"])
+    if res and (int(res.group(1)), int(res.group(2))) != size:
+        raise CalibError(
+            f"{path}: camera {name!r} is {res.group(1)} x {res.group(2)}, "
+            f"the images {size[0]} x {size[1]}: not updated"
+        )
+    rows = "".join(f"{indent}  - [{', '.join(f'{x:.9g}' for x in row)}]\n" for row in value["K"])
+    body = re.sub(
+        rf"^{indent}K:\n(?:{indent}  - .*\n)+", f"{indent}K:\n{rows}", body, count=1, flags=re.M
+    )
+    dist_text = ", ".join(f"{x:.9g}" for x in value["dist"])
+    return re.sub(
+        rf"^{indent}dist: \[[^\]]*\](.*)\n",
+        lambda d: f"{indent}dist: [{dist_text}]{d.group(1)}\n",
+        body,
+        count=1,
+        flags=re.M,
+    )
+
+
+def _extra_span(text: str, path: Path, name: str) -> tuple[int, int]:
+    """Where extra_guidance's camera ``name`` block lies in the config's text (its
+    lines after the name's)."""
+    m = re.search(r"^extra_guidance:\n((?:[ \t]+.*\n|\s*\n)+)", text, re.M)
+    inner = m and re.search(rf"^  {name}:\n((?:    .*\n|\s*\n)+)", m.group(1), re.M)
+    if not inner:
+        raise CalibError(f"{path}: no guidance camera {name!r} under extra_guidance")
+    start = m.start(1) + inner.start(1)
+    return start, start + len(inner.group(1))
+
+
 def _update_cell(path: Path, changes: dict) -> None:
     """Write the changes into the cell config in place, its comments kept: each
     top-level pose (T_base_eth, T_robot_eih) replaced whole, a camera's K and dist
-    replaced. The new file is validated (loaded as a cell) before it replaces the old,
-    which is kept beside it as NAME.bak-YYYYmmdd-HHMMSS."""
+    replaced, and the same for a further guidance camera under extra_guidance. The
+    new file is validated (loaded as a cell) before it replaces the old, which is kept
+    beside it as NAME.bak-YYYYmmdd-HHMMSS."""
     from mixline.cell import Cell
 
     path = Path(path)
@@ -249,33 +299,29 @@ def _update_cell(path: Path, changes: dict) -> None:
             if not pattern.search(text):
                 raise CalibError(f"{path}: no top-level {key[0]} to replace")
             text = pattern.sub(lambda _m, k=key[0], T=value: _block(k, T), text, count=1)
+        elif key[0] == "extra_guidance":
+            a, b = _extra_span(text, path, key[1])
+            block = text[a:b]
+            if key[2] == "T_base_eth":
+                pattern = re.compile(r"^    T_base_eth:\n(?:      .*\n)+", re.M)
+                if not pattern.search(block):
+                    raise CalibError(f"{path}: guidance camera {key[1]!r} has no T_base_eth")
+                block = pattern.sub(
+                    lambda _m, T=value: _block("T_base_eth", T, "    "), block, count=1
+                )
+            else:
+                m = re.search(r"^    camera:\n((?:      .*\n|\s*\n)+)", block, re.M)
+                if not m:
+                    raise CalibError(f"{path}: guidance camera {key[1]!r} has no camera block")
+                body = _update_camera(m.group(1), value, "      ", path, key[1])
+                block = block[: m.start(1)] + body + block[m.end(1) :]
+            text = text[:a] + block + text[b:]
         else:  # ("cameras", name): K and dist of that camera
             name = key[1]
             m = re.search(rf"^  {name}:\n((?:    .*\n|\s*\n)+)", text, re.M)
             if not m:
                 raise CalibError(f"{path}: no camera {name!r} under cameras")
-            body = m.group(1)
-            res = re.search(r"^    resolution_px: \[(\d+), (\d+)\]", body, re.M)
-            size = tuple(value["image_size"])
-            if res and (int(res.group(1)), int(res.group(2))) != size:
-                raise CalibError(
-                    f"{path}: camera {name!r} is {res.group(1)} x {res.group(2)}, "
-                    f"the images {size[0]} x {size[1]}: not updated"
-                )
-            K_text = "".join(
-                f"      - [{', '.join(f'{x:.9g}' for x in row)}]\n" for row in value["K"]
-            )
-            body = re.sub(
-                r"^    K:\n(?:      - .*\n)+", f"    K:\n{K_text}", body, count=1, flags=re.M
-            )
-            dist_text = ", ".join(f"{x:.9g}" for x in value["dist"])
-            body = re.sub(
-                r"^    dist: \[[^\]]*\](.*)\n",
-                lambda d, dist_text=dist_text: f"    dist: [{dist_text}]{d.group(1)}\n",
-                body,
-                count=1,
-                flags=re.M,
-            )
+            body = _update_camera(m.group(1), value, "    ", path, name)
             text = text[: m.start(1)] + body + text[m.end(1) :]
     check = path.with_name(f"{path.name}.check-{time.time_ns()}.yaml")
     try:

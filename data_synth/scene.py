@@ -11,6 +11,8 @@ z up, its surface at z = 0; the unit's object frame is cell.md's.
 
 from __future__ import annotations
 
+import copy
+from collections.abc import Sequence
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -21,13 +23,14 @@ from data_synth.meshes import Part
 from data_synth.render import Light, Look, Placed, Renderer, SceneSpec, View
 from data_synth.sensor import SensorParams, expose, to_grey
 from mixline import se3
-from mixline.camera import Camera
+from mixline.camera import Camera, scaled_camera
 from mixline.cell import Cell, T_belt_object_on_belt
 from mixline.config import Product
 
 #: A corner counts as occluded when something is this much nearer the camera than it.
 OCCLUSION_TOLERANCE_MM = 5.0
-BELT_HALF_WIDTH_MM = 620.0
+#: The belt runs this much wider than the usable area on each side, to its rails.
+BELT_MARGIN_MM = 70.0
 FLOOR_Z_MM = -860.0
 
 
@@ -162,20 +165,23 @@ class Synthesizer:
             "tool": [meshes.tool(pool_rng) for _ in range(10)],
             "clutter": [meshes.floor_clutter(pool_rng) for _ in range(16)],
         }
+        # The belt spans the usable area's width and a margin (1240 mm for the cell's).
+        half = float(np.max(np.abs(self.cell.usable_area_mm[1]))) + BELT_MARGIN_MM
+        self.belt_half_width_mm = half
         self._static = [
             Part(
                 "belt",
-                meshes.box([-3500, -BELT_HALF_WIDTH_MM, -30], [3500, BELT_HALF_WIDTH_MM, 0]),
+                meshes.box([-3500, -half, -30], [3500, half, 0]),
                 "belt",
             ),
             Part(
                 "rail",
-                meshes.box([-3500, -BELT_HALF_WIDTH_MM - 70, -80], [3500, -BELT_HALF_WIDTH_MM, 60]),
+                meshes.box([-3500, -half - 70, -80], [3500, -half, 60]),
                 "rail",
             ),
             Part(
                 "rail",
-                meshes.box([-3500, BELT_HALF_WIDTH_MM, -80], [3500, BELT_HALF_WIDTH_MM + 70, 60]),
+                meshes.box([-3500, half, -80], [3500, half + 70, 60]),
                 "rail",
             ),
             Part(
@@ -369,7 +375,8 @@ class Synthesizer:
             kind = rng.choice(["carton", "cable", "tool"], p=[0.4, 0.3, 0.3])
             part = self._pick(rng, str(kind))
             for _ in range(20):
-                xy = rng.uniform([-1500, -BELT_HALF_WIDTH_MM + 50], [1500, BELT_HALF_WIDTH_MM - 50])
+                half = self.belt_half_width_mm
+                xy = rng.uniform([-1500, -half + 50], [1500, half - 50])
                 T = se3.make_T(se3.Rz(rng.uniform(0, 2 * np.pi)), [*xy, 0.0])
                 if kind != "carton":
                     break
@@ -416,7 +423,8 @@ class Synthesizer:
         for _ in range(rng.integers(lo, hi + 1)):
             part = self._pick(rng, "clutter")
             side = rng.choice([-1, 1])
-            xy = [rng.uniform(-2500, 2500), side * rng.uniform(BELT_HALF_WIDTH_MM + 500, 2200)]
+            half = self.belt_half_width_mm
+            xy = [rng.uniform(-2500, 2500), side * rng.uniform(half + 500, half + 1580)]
             T = se3.make_T(se3.Rz(rng.uniform(0, 2 * np.pi)), [*xy, FLOOR_Z_MM])
             out.append(
                 Placed(
@@ -464,6 +472,53 @@ class Synthesizer:
         if sample.product is not None:
             corners = corner_labels(self.camera, sample.T_eth_object, sample.product, view.depth_mm)
         return image, corners
+
+    def render_exposures(
+        self, sample: Sample, motions_px: Sequence[tuple[float, float]]
+    ) -> list[np.ndarray]:
+        """The camera image (H, W) uint8 grey once per motion (du, dv) px during the
+        exposure (SensorParams.motion_px): one rendering, each exposure with the same
+        noise (a copy of the sample's random state), so that the images differ only by
+        the motion. The sample's own random state is not used."""
+        view = self.renderer.render(
+            sample.scene,
+            self.camera,
+            sample.T_base_eth,
+            shadows=sample.shadows,
+            supersample=self.config.camera.supersample,
+        )
+        grey = to_grey(view.colour)
+        return [
+            expose(grey, replace(sample.sensor, motion_px=tuple(m)), copy.deepcopy(sample.rng))
+            for m in motions_px
+        ]
+
+    def render_views(self, sample: Sample) -> list[tuple[np.ndarray, Corners | None]]:
+        """The scene from every guidance camera of the cell (Cell.views), each at the
+        config's scale: [(image (H, W) uint8 grey, the unit's corner labels or None)],
+        the first render()'s. Each further camera is at its nominal pose moved by the
+        sample's calibration-sized error (the first camera's, in the camera frame), and
+        has its own sensor noise."""
+        out = [self.render(replace(sample, rng=copy.deepcopy(sample.rng)))]
+        error = se3.compose(se3.invert(self.cell.T_base_eth), sample.T_base_eth)
+        for k, view in enumerate(self.cell.views[1:], start=1):
+            camera = scaled_camera(view.camera, self.config.camera.scale)
+            T_base_cam = se3.compose(view.T_base_eth, error)
+            rendered = self.renderer.render(
+                sample.scene,
+                camera,
+                T_base_cam,
+                shadows=sample.shadows,
+                supersample=self.config.camera.supersample,
+            )
+            rng = np.random.default_rng([self.seed, 13, sample.index, k])
+            image = expose(to_grey(rendered.colour), sample.sensor, rng)
+            corners = None
+            if sample.product is not None:
+                T_cam_object = se3.compose(se3.invert(T_base_cam), sample.T_base_object)
+                corners = corner_labels(camera, T_cam_object, sample.product, rendered.depth_mm)
+            out.append((image, corners))
+        return out
 
     def view(self, sample: Sample, camera: Camera, T_base_cam: np.ndarray) -> View:
         """The sample's scene, lit as drawn, from any camera at T_base_cam (4, 4, OpenCV

@@ -23,7 +23,9 @@ class SensorParams:
     exposure: gain on the signal (1: unchanged). gamma: response exponent, output =
     signal ** (1 / gamma). blur_sigma_px: Gaussian blur of the optics. noise_std: read
     noise, grey levels. shot_noise: variance added per grey level of signal.
-    vignetting: share of brightness lost at the image corners.
+    vignetting: share of brightness lost at the image corners. motion_px: (du, dv) how
+    far the scene moves across the image during the exposure (a unit on a running
+    belt), centred on the exposure's middle; (0, 0) for a still scene.
     """
 
     exposure: float = 1.0
@@ -32,9 +34,30 @@ class SensorParams:
     noise_std: float = 0.0
     shot_noise: float = 0.0
     vignetting: float = 0.0
+    motion_px: tuple[float, float] = (0.0, 0.0)
     #: Scale the signal so its 99th percentile sits at 0.8 before the exposure gain, as
     #: an installer sets a fixed exposure for the hall's light.
     auto_exposure: bool = True
+
+
+def motion_kernel(du_px: float, dv_px: float) -> np.ndarray:
+    """(k, k) float32 kernel, summing to 1, of a scene moving by (du, dv) px during the
+    exposure at a constant speed: the segment from -(du, dv) / 2 to +(du, dv) / 2,
+    sampled every 0.1 px and splatted bilinearly, so its centroid is the centre and its
+    spread along the motion that of a uniform segment (length^2 / 12)."""
+    length = float(np.hypot(du_px, dv_px))
+    half = int(np.ceil(length / 2)) + 1
+    k = np.zeros((2 * half + 1, 2 * half + 1), np.float64)
+    n = max(2, int(np.ceil(length / 0.1)) + 1)
+    s = (np.arange(n) + 0.5) / n - 0.5  # midpoints of n equal parts of the exposure
+    for x, y in zip(half + s * du_px, half + s * dv_px, strict=True):
+        x0, y0 = int(np.floor(x)), int(np.floor(y))
+        fx, fy = x - x0, y - y0
+        k[y0, x0] += (1 - fx) * (1 - fy)
+        k[y0, x0 + 1] += fx * (1 - fy)
+        k[y0 + 1, x0] += (1 - fx) * fy
+        k[y0 + 1, x0 + 1] += fx * fy
+    return (k / k.sum()).astype(np.float32)
 
 
 def to_grey(colour: np.ndarray) -> np.ndarray:
@@ -71,6 +94,10 @@ def expose(
     image's 99th percentile (auto-exposure), from a render of it at any resolution.
     """
     signal = np.asarray(grey, np.float32)
+    if np.hypot(*params.motion_px) > 0:
+        signal = cv2.filter2D(
+            signal, -1, motion_kernel(*params.motion_px), borderType=cv2.BORDER_REFLECT
+        )
     if params.blur_sigma_px > 0:
         signal = cv2.GaussianBlur(signal, (0, 0), params.blur_sigma_px)
     if params.vignetting > 0:

@@ -330,13 +330,9 @@ def _linearise(T, obs: _Observed, prior, r, K, dist, corner_sigma_px) -> _Linear
     return _Linear(e, Je, w, scale, rp, Jp)
 
 
-def _covariance(lin: _Linear, which: np.ndarray, bias_px: float) -> np.ndarray:
-    """(6, 6) covariance of the fitted pose's local perturbation (rad^2, mm^2). The
-    points of one edge share an error (the bend's shading moves where its edge is
-    seen, by tenths of a mm; a fact of the edge, not of each point): the fit solves for
-    it (_Linear.normal_equations), and the sandwich H^-1 M H^-1 counts each point's own
-    noise (the robust scale), that shared offset of bias_px per edge, and the corners'
-    prior as itself."""
+def _sandwich(lin: _Linear, which: np.ndarray, bias_px: float) -> tuple[np.ndarray, np.ndarray]:
+    """(H, M) of the fitted pose's covariance H^-1 M H^-1 (_covariance), in the frame
+    the Jacobians are in."""
     H, _ = lin.normal_equations(which, bias_px)
     W = lin.w / lin.scale**2
     # The step is linear in the residuals: g = sum_i W_i Jhat_i e_i + Jp^T rp.
@@ -345,8 +341,35 @@ def _covariance(lin: _Linear, which: np.ndarray, bias_px: float) -> np.ndarray:
     for k in np.unique(which):
         s = W[which == k] @ J_hat[which == k]
         M += bias_px**2 * np.outer(s, s)
+    return H, M
+
+
+def _covariance(lin: _Linear, which: np.ndarray, bias_px: float) -> np.ndarray:
+    """(6, 6) covariance of the fitted pose's local perturbation (rad^2, mm^2). The
+    points of one edge share an error (the bend's shading moves where its edge is
+    seen, by tenths of a mm; a fact of the edge, not of each point): the fit solves for
+    it (_Linear.normal_equations), and the sandwich H^-1 M H^-1 counts each point's own
+    noise (the robust scale), that shared offset of bias_px per edge, and the corners'
+    prior as itself."""
+    H, M = _sandwich(lin, which, bias_px)
     H_inv = np.linalg.inv(H)
     return H_inv @ M @ H_inv
+
+
+@dataclass(frozen=True)
+class EdgeView:
+    """One camera's image of the unit, for refine_pose_views.
+
+    image: (H, W) float32 in [0, 1] grey at the camera's size; K (3, 3), dist: the
+    camera; T_cam_ref (4, 4): the frame the pose is solved in, in this camera (the
+    identity for the camera's own frame; T_eth_base for the robot base); corners_uv_px:
+    (4, 2) TL, TR, BR, BL found in this image, NaN rows for those not found, or None."""
+
+    image: np.ndarray
+    K: np.ndarray
+    dist: np.ndarray
+    T_cam_ref: np.ndarray
+    corners_uv_px: np.ndarray | None = None
 
 
 def refine_pose(
@@ -376,47 +399,135 @@ def refine_pose(
     first. min_contrast: the least gradient (image units per pixel) that counts as an
     edge. Raises PoseError when too little of the outline is found to fit.
     """
-    image = np.asarray(image, np.float32)
-    if image.ndim != 2:
-        raise ValueError(f"the image must be grey (H, W), got shape {image.shape}")
-    K = se3.as_array("K", K, (3, 3))
-    dist = np.asarray(dist, float).ravel()
-    if corners_uv_px is not None and np.shape(corners_uv_px) != (4, 2):
-        raise ValueError(f"corners_uv_px must have shape (4, 2), got {np.shape(corners_uv_px)}")
-    r = product.top_plate.edge_radius_mm
-    edges = plate_edges(product)
-    T = np.array(T_eth_object, float)
-    prior = None
-    if corners_uv_px is not None:
-        c = np.asarray(corners_uv_px, float)
-        seen = np.all(np.isfinite(c), axis=1)
-        if seen.any():
-            prior = (product.top_plate_corners_mm[seen], c[seen])
-        edges = clear_of(edges, product.top_plate_corners_mm[~seen], HIDDEN_REACH)
+    view = EdgeView(image, K, dist, np.eye(4), corners_uv_px)
+    return refine_pose_views(
+        [view],
+        product,
+        T_eth_object,
+        corner_sigma_px,
+        search_px,
+        rounds,
+        steps,
+        smooth_px,
+        min_contrast,
+    )
 
-    # Only the plate's surroundings are smoothed and searched.
-    outline = np.concatenate([silhouette(T, e.xyz_mm, e.normal, r)[0] for e in edges])
-    uv = project_with_jacobian(T, outline, K, dist)[0]
-    pad = search_px + 3 * smooth_px + 4
-    h, w = image.shape
-    x0, y0 = np.clip(np.floor(uv.min(axis=0) - pad).astype(int), 0, [w, h])
-    x1, y1 = np.clip(np.ceil(uv.max(axis=0) + pad).astype(int) + 1, 0, [w, h])
-    if x1 - x0 < 8 or y1 - y0 < 8:
-        raise PoseError("the top plate lies outside the image for this pose")
-    crop = image[y0:y1, x0:x1]
-    if smooth_px > 0:
-        crop = cv2.GaussianBlur(crop, (0, 0), smooth_px)
-    origin = np.array([x0, y0], float)
+
+@dataclass
+class _Camera:
+    """One view's state in refine_pose_views: its smoothed crop and where it starts,
+    its edges (those clear of its corners not found), its corner prior, A, the (6, 6)
+    map of a perturbation of the reference frame's pose into this camera's, and its
+    pixels per mm on the plate (at the first pose)."""
+
+    view: EdgeView
+    crop: np.ndarray
+    origin: np.ndarray
+    edges: list
+    prior: tuple | None
+    A: np.ndarray
+    mm_to_px: float
+    obs: _Observed | None = None
+
+
+def refine_pose_views(
+    views: list[EdgeView],
+    product: Product,
+    T_ref_object: np.ndarray,
+    corner_sigma_px: float = 2.0,
+    search_px: float = 8.0,
+    rounds: int | None = None,
+    steps: int = 2,
+    smooth_px: float = 1.0,
+    min_contrast: float = 0.02,
+) -> EdgeFit:
+    """refine_pose over several cameras at once: one 6-DoF pose T_ref_object (4, 4) of
+    the reference frame (EdgeView.T_cam_ref) fitted to the outline every camera sees,
+    each camera's edges with offsets of their own; a camera that sees too little of
+    the outline in a round is left out of it. The options are refine_pose's. With one
+    view in its own frame it is refine_pose. PoseError when no camera sees enough."""
+    r = product.top_plate.edge_radius_mm
+    T = np.array(T_ref_object, float)
+    cams: list[_Camera] = []
+    outside = None
+    for view in views:
+        image = np.asarray(view.image, np.float32)
+        if image.ndim != 2:
+            raise ValueError(f"the image must be grey (H, W), got shape {image.shape}")
+        K = se3.as_array("K", view.K, (3, 3))
+        dist = np.asarray(view.dist, float).ravel()
+        T_cam_ref = se3.as_array("T_cam_ref", view.T_cam_ref, (4, 4))
+        view = EdgeView(image, K, dist, T_cam_ref, view.corners_uv_px)
+        edges = plate_edges(product)
+        prior = None
+        if view.corners_uv_px is not None:
+            if np.shape(view.corners_uv_px) != (4, 2):
+                raise ValueError(
+                    f"corners_uv_px must have shape (4, 2), got {np.shape(view.corners_uv_px)}"
+                )
+            c = np.asarray(view.corners_uv_px, float)
+            seen = np.all(np.isfinite(c), axis=1)
+            if seen.any():
+                prior = (product.top_plate_corners_mm[seen], c[seen])
+            edges = clear_of(edges, product.top_plate_corners_mm[~seen], HIDDEN_REACH)
+        # Only the plate's surroundings are smoothed and searched.
+        T_cam = T_cam_ref @ T
+        outline = np.concatenate([silhouette(T_cam, e.xyz_mm, e.normal, r)[0] for e in edges])
+        uv = project_with_jacobian(T_cam, outline, K, dist)[0]
+        pad = search_px + 3 * smooth_px + 4
+        h, w = image.shape
+        x0, y0 = np.clip(np.floor(uv.min(axis=0) - pad).astype(int), 0, [w, h])
+        x1, y1 = np.clip(np.ceil(uv.max(axis=0) + pad).astype(int) + 1, 0, [w, h])
+        if x1 - x0 < 8 or y1 - y0 < 8:
+            outside = PoseError("the top plate lies outside the image for this pose")
+            continue
+        crop = image[y0:y1, x0:x1]
+        if smooth_px > 0:
+            crop = cv2.GaussianBlur(crop, (0, 0), smooth_px)
+        R = T_cam_ref[:3, :3]
+        A = np.zeros((6, 6))
+        A[:3, :3] = A[3:, 3:] = R  # a perturbation (rotation vector, shift) seen from the camera
+        mm_to_px = float(K[0, 0]) / float(T_cam[2, 3])  # on the plate, near enough
+        cams.append(_Camera(view, crop, np.array([x0, y0], float), edges, prior, A, mm_to_px))
+    if not cams:
+        raise outside or PoseError("no view to refine the pose in")
+
+    def linearised(cam: _Camera) -> _Linear:
+        v = cam.view
+        return _linearise(v.T_cam_ref @ T, cam.obs, cam.prior, r, v.K, v.dist, corner_sigma_px)
 
     search = float(search_px)
-    mm_to_px = float(K[0, 0]) / float(T[2, 3])  # on the plate, near enough
     if rounds is None:
         rounds = max(2, 1 + int(np.ceil(np.log2(max(search_px, 2.0) / 2.0))))
     for _ in range(rounds):
-        obs = _observe(crop, origin, T, edges, r, K, dist, search, min_contrast)
+        problem = None
+        for cam in cams:
+            v = cam.view
+            try:
+                cam.obs = _observe(
+                    cam.crop,
+                    cam.origin,
+                    v.T_cam_ref @ T,
+                    cam.edges,
+                    r,
+                    v.K,
+                    v.dist,
+                    search,
+                    min_contrast,
+                )
+            except PoseError as exc:
+                cam.obs, problem = None, exc
+        seeing = [c for c in cams if c.obs is not None]
+        if not seeing:
+            raise problem
         for _ in range(steps):
-            lin = _linearise(T, obs, prior, r, K, dist, corner_sigma_px)
-            H, g = lin.normal_equations(obs.which, mm_to_px * EDGE_BIAS_MM)
+            H, g = np.zeros((6, 6)), np.zeros(6)
+            for cam in seeing:
+                H_c, g_c = linearised(cam).normal_equations(
+                    cam.obs.which, cam.mm_to_px * EDGE_BIAS_MM
+                )
+                H += cam.A.T @ H_c @ cam.A
+                g += cam.A.T @ g_c
             try:
                 delta = -np.linalg.solve(H, g)
             except np.linalg.LinAlgError:
@@ -427,6 +538,18 @@ def refine_pose(
             if np.all(np.abs(delta[:3]) < 1e-7) and np.all(np.abs(delta[3:]) < 1e-4):
                 break
         search = max(2.0, search / 2)
-    lin = _linearise(T, obs, prior, r, K, dist, corner_sigma_px)
-    cov = _covariance(lin, obs.which, mm_to_px * EDGE_BIAS_MM)
-    return EdgeFit(T, obs.used, float(np.sqrt(np.mean(lin.e**2))), lin.scale, cov)
+    H, M = np.zeros((6, 6)), np.zeros((6, 6))
+    used: dict[str, int] = {}
+    residuals, scales = [], []
+    for cam in seeing:
+        lin = linearised(cam)
+        H_c, M_c = _sandwich(lin, cam.obs.which, cam.mm_to_px * EDGE_BIAS_MM)
+        H += cam.A.T @ H_c @ cam.A
+        M += cam.A.T @ M_c @ cam.A
+        for name, n in cam.obs.used.items():
+            used[name] = used.get(name, 0) + n
+        residuals.append(lin.e)
+        scales.append(lin.scale)
+    H_inv = np.linalg.inv(H)
+    e = np.concatenate(residuals)
+    return EdgeFit(T, used, float(np.sqrt(np.mean(e**2))), float(max(scales)), H_inv @ M @ H_inv)

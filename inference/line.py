@@ -27,13 +27,15 @@ BEAT_S = 0.05
 @dataclass
 class Unit:
     """One guidance image and what the line knows of it: a name, the product type (as
-    the light screen tells it) or None to let the top plate tell it, and the image's
-    time (Unix s; published with the targets)."""
+    the light screen tells it) or None to let the top plate tell it, the image's time
+    (Unix s) and the belt's position then (its encoder's, mm; 0 for a belt that stops),
+    both published with the targets."""
 
     name: str
     image: np.ndarray
     product: str | None = None
     time_s: float = field(default_factory=time.time)  # when the image was taken
+    belt_mm: float = 0.0
 
 
 def _controller(link: str, cell_path, cycle_s: float, events, stop, seed: int) -> None:
@@ -121,7 +123,9 @@ def run_line(
                 }
                 if slots:
                     with lock:
-                        update = writer.publish(slots, timestamp_s=unit.time_s)
+                        update = writer.publish(
+                            slots, timestamp_s=unit.time_s, belt_mm=unit.belt_mm
+                        )
                     record["update"] = update
                     record["arrived"], record["refused"], record["arrival_s"] = _await_arrivals(
                         events, update, len(slots), timeout_s

@@ -15,7 +15,7 @@ cycle rather than wait. Stores and loads keep their program order on x86-64 (TSO
 which the seqlock needs; on weakly ordered CPUs (ARM) it would need fences that Python
 cannot issue, so the link refuses to start there.
 
-Binary layout, little-endian, version 1 (offsets in bytes):
+Binary layout, little-endian, version 2 (offsets in bytes; version 2 added belt_mm):
 
 Header, 128 bytes:
 
@@ -34,7 +34,12 @@ offset type    field
 48     u64     update: the units published so far (a new unit: a new number)
 56     f64     timestamp_s: the published unit's image time (Unix time, s)
 64     u32     count: the slots in use
-68     60 x    reserved (0)
+68     4 x     reserved (0)
+72     f64     belt_mm: the belt's position (its encoder's reading, mm) when the
+               published unit's image was taken; 0 on a belt that stops. A
+               controller following the belt carries each target along the belt's
+               x by the belt's travel since (its encoder now minus belt_mm)
+80     48 x    reserved (0)
 ====== ======= ===================================================================
 
 Slot k at 128 + 256 k, 256 bytes:
@@ -66,7 +71,7 @@ import numpy as np
 #: The area's name when none is given (/dev/shm/mixline on Linux).
 LINK_NAME = "mixline"
 MAGIC = b"MIXLINK\x00"
-VERSION = 1
+VERSION = 2
 HEADER_SIZE = 128
 SLOT_SIZE = 256
 NAME_BYTES = 32
@@ -76,7 +81,8 @@ CHECKED = 2
 
 _HEADER = struct.Struct("<8sIIII")  # magic, version, slot_count, slot_size, header_size
 _SEQ = struct.Struct("<Q")
-_BODY = struct.Struct("<QdQdI")  # heartbeat, heartbeat_s, update, timestamp_s, count
+# heartbeat, heartbeat_s, update, timestamp_s, count, belt_mm
+_BODY = struct.Struct("<QdQdI4xd")
 _SEQ_AT, _BODY_AT = 24, 32
 _SLOT = struct.Struct("<32s32s16d6dII8x")
 assert _SLOT.size == SLOT_SIZE and _BODY_AT + _BODY.size <= HEADER_SIZE
@@ -104,7 +110,7 @@ class Slot:
 @dataclass(frozen=True)
 class Snapshot:
     """One consistent copy of the area: seq (even), heartbeat and its time, the update
-    number and its image time, the published slots."""
+    number, its image time and the belt's position then (mm), the published slots."""
 
     seq: int
     heartbeat: int
@@ -112,6 +118,7 @@ class Snapshot:
     update: int
     timestamp_s: float
     slots: tuple[Slot, ...]
+    belt_mm: float = 0.0
 
 
 def _check_platform() -> None:
@@ -154,6 +161,7 @@ class LinkWriter:
         self._heartbeat = 0
         self._update = 0
         self._timestamp = 0.0
+        self._belt_mm = 0.0
         self._count = 0
         self.beat()
 
@@ -174,6 +182,7 @@ class LinkWriter:
             self._update,
             self._timestamp,
             self._count,
+            self._belt_mm,
         )
 
     def beat(self) -> None:
@@ -183,10 +192,14 @@ class LinkWriter:
         self._pack_body()
         self._end()
 
-    def publish(self, slots: list[Slot], timestamp_s: float | None = None) -> int:
+    def publish(
+        self, slots: list[Slot], timestamp_s: float | None = None, belt_mm: float = 0.0
+    ) -> int:
         """Replace the published targets by ``slots`` in one atomic update; returns
-        its update number. Every slot must be REACHABLE and CHECKED: an unsure or
-        unreachable target is never sent (LinkError)."""
+        its update number. timestamp_s: the unit's image time (default now); belt_mm:
+        the belt's position then (the encoder's, mm; 0 for a belt that stops). Every
+        slot must be REACHABLE and CHECKED: an unsure or unreachable target is never
+        sent (LinkError)."""
         if len(slots) > self.slot_count:
             raise LinkError(f"{len(slots)} targets, the area holds {self.slot_count}")
         packed = []
@@ -210,6 +223,12 @@ class LinkWriter:
         stamp = time.time() if timestamp_s is None else float(timestamp_s)
         if not np.isfinite(stamp):
             raise LinkError(f"the timestamp must be finite, got {timestamp_s!r}")
+        try:
+            belt = float(belt_mm)
+        except (TypeError, ValueError):
+            belt = float("nan")
+        if not np.isfinite(belt):
+            raise LinkError(f"the belt position must be a finite mm value, got {belt_mm!r}")
         # Everything that can fail is done: from here the update cannot stop halfway.
         self._begin()
         try:
@@ -219,6 +238,7 @@ class LinkWriter:
             self._update += 1
             self._heartbeat += 1
             self._timestamp = stamp
+            self._belt_mm = belt
             self._count = len(packed)
             self._pack_body()
         finally:
@@ -314,9 +334,15 @@ class LinkReader:
             if again != seq:
                 self.retries += 1
                 continue
-            heartbeat, heartbeat_s, update, timestamp_s, count = _BODY.unpack(body)
+            heartbeat, heartbeat_s, update, timestamp_s, count, belt_mm = _BODY.unpack(body)
             return Snapshot(
-                seq, heartbeat, heartbeat_s, update, timestamp_s, _unpack_slots(slots, count)
+                seq,
+                heartbeat,
+                heartbeat_s,
+                update,
+                timestamp_s,
+                _unpack_slots(slots, count),
+                belt_mm,
             )
         return None
 

@@ -10,7 +10,11 @@ Routes:
 - ``POST /v1/locate?product=NAME`` or ``?light_screen_mm=W,H`` (or neither: the type is
   told by the top plate), ``&overlay=true`` to get the picture: the body is the image
   (PNG, JPEG or PGM, raw or as the ``image`` field of a multipart form) -> the
-  ``mixline locate`` JSON, with ``overlay_png_base64`` when asked.
+  ``mixline locate`` JSON, with ``overlay_png_base64`` when asked. On a running belt,
+  ``&capture_s=T&belt_mm=S``: the image's capture time (Unix s) and the belt encoder's
+  reading then, mm, returned as ``capture`` with the targets they refer to (the
+  targets are where the unit was at the capture; a controller following the belt
+  carries them by its travel since).
 - ``GET /v1/products``, ``GET /healthz`` (the process answers), ``GET /readyz`` (model
   loaded and warmed up), ``GET /metrics`` (Prometheus text, this worker's), ``GET /``
   (the operator page).
@@ -237,7 +241,12 @@ class LocateService:
             raise ApiError(422, str(exc)) from None
 
     def locate(
-        self, data: bytes, product: str | None, light_screen_mm: str | None, overlay: bool
+        self,
+        data: bytes,
+        product: str | None,
+        light_screen_mm: str | None,
+        overlay: bool,
+        capture: dict | None = None,
     ) -> dict:
         products = self.products(product, light_screen_mm)
         self.check_size(*image_header_size(data))
@@ -252,6 +261,8 @@ class LocateService:
         except LocateInputError as exc:
             raise ApiError(422, str(exc)) from None
         out = loc.to_json()
+        if capture:
+            out["capture"] = capture
         if overlay:
             from inference.overlay import draw_location
 
@@ -384,7 +395,10 @@ def create_app(
         product: str | None = None,
         light_screen_mm: str | None = None,
         overlay: bool = False,
+        capture_s: float | None = None,
+        belt_mm: float | None = None,
     ):
+        capture = _capture(capture_s, belt_mm)
         if not state["ready"]:
             raise ApiError(503, _not_ready(state))
         if slots["taken"] >= slots["limit"]:
@@ -394,7 +408,9 @@ def create_app(
         try:
             data = await read_body(request)
             service: LocateService = state["service"]
-            job = state["executor"].submit(service.locate, data, product, light_screen_mm, overlay)
+            job = state["executor"].submit(
+                service.locate, data, product, light_screen_mm, overlay, capture
+            )
             # The place is given back when the locate itself ends, even if this
             # request is cancelled meanwhile (the thread goes on with it).
             job.add_done_callback(lambda _f: slots.__setitem__("taken", slots["taken"] - 1))
@@ -434,6 +450,18 @@ def create_app(
         return HTMLResponse(PAGE.read_text())
 
     return app
+
+
+def _capture(capture_s: float | None, belt_mm: float | None) -> dict | None:
+    """The request's capture time and belt position, checked: {"time_s", "belt_mm"}
+    (either None when not given), or None when neither is; ApiError 422 for a value
+    that is not finite."""
+    if capture_s is None and belt_mm is None:
+        return None
+    for name, value in (("capture_s", capture_s), ("belt_mm", belt_mm)):
+        if value is not None and not np.isfinite(value):
+            raise ApiError(422, f"{name} must be a finite number, got {value}")
+    return {"time_s": capture_s, "belt_mm": belt_mm}
 
 
 def _not_ready(state: dict) -> str:

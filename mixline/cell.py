@@ -7,7 +7,7 @@ the gripper-target chain of cell.md (paper eq. 2-3).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -19,6 +19,15 @@ from mixline.robot import Robot
 
 
 @dataclass(frozen=True)
+class GuidanceView:
+    """One guidance camera of the cell: its name, the camera, T_base_eth (4, 4) mm."""
+
+    name: str
+    camera: Camera
+    T_base_eth: np.ndarray
+
+
+@dataclass(frozen=True)
 class Cell:
     """One inspection cell.
 
@@ -27,6 +36,9 @@ class Cell:
     T_base_belt: (4, 4) belt frame (x along travel, z up, belt surface at z = 0), mm.
     usable_area_mm: (2, 2) [[x_min, x_max], [y_min, y_max]] in the belt frame.
     light_screen_tolerance_mm: how far a measured width or height may be from a type's.
+    belt_speed_mm_s: the belt's nominal speed while units are inspected (0: stopped).
+    extra_guidance: further guidance cameras, (name, camera, T_base_eth) each; ``views``
+    lists them all, the first ("guidance", guidance, T_base_eth).
     """
 
     guidance: Camera
@@ -37,6 +49,28 @@ class Cell:
     T_base_belt: np.ndarray
     usable_area_mm: np.ndarray
     light_screen_tolerance_mm: float
+    belt_speed_mm_s: float = 0.0
+    extra_guidance: tuple[GuidanceView, ...] = ()
+
+    @property
+    def views(self) -> tuple[GuidanceView, ...]:
+        """Every guidance camera, the first one first."""
+        return (GuidanceView("guidance", self.guidance, self.T_base_eth), *self.extra_guidance)
+
+    def with_view_pose(self, name: str, T_base_eth: np.ndarray) -> Cell:
+        """This cell with guidance camera ``name``'s pose replaced (calibration's)."""
+        if name == "guidance":
+            return replace(self, T_base_eth=T_base_eth)
+        names = [v.name for v in self.extra_guidance]
+        if name not in names:
+            raise ValueError(f"no guidance camera {name!r}; the cell has {['guidance', *names]}")
+        return replace(
+            self,
+            extra_guidance=tuple(
+                replace(v, T_base_eth=T_base_eth) if v.name == name else v
+                for v in self.extra_guidance
+            ),
+        )
 
     @classmethod
     def from_config(cls, cfg: CellConfig) -> Cell:
@@ -49,6 +83,11 @@ class Cell:
             T_base_belt=cfg.conveyor.T_base_belt.T,
             usable_area_mm=np.array([cfg.conveyor.usable_area.x_mm, cfg.conveyor.usable_area.y_mm]),
             light_screen_tolerance_mm=cfg.light_screen.tolerance_mm,
+            belt_speed_mm_s=cfg.conveyor.speed_mm_s,
+            extra_guidance=tuple(
+                GuidanceView(name, g.camera.camera(), g.T_base_eth.T)
+                for name, g in cfg.extra_guidance.items()
+            ),
         )
 
     @classmethod

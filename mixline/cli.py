@@ -389,6 +389,32 @@ def build_parser() -> argparse.ArgumentParser:
     )
     le.add_argument("--json", type=Path, metavar="OUT", help="also write the results here")
     le.add_argument("--limit", type=int, help="only the first N images")
+    se = sub.add_parser(
+        "seam-eval",
+        help="units rendered under every guidance camera, located by the joint fit vs the truth",
+    )
+    se.add_argument("--units", type=int, default=100, help="units to render (default 100)")
+    se.add_argument("--seed", type=int, default=0, help="draws the units")
+    se.add_argument("--model", type=Path, help="ONNX or checkpoint (default: locate.yaml's)")
+    se.add_argument(
+        "--config", type=Path, default=CONFIG_DIR / "locate.yaml", help="locate config (YAML)"
+    )
+    se.add_argument("--json", type=Path, metavar="OUT", help="also write the results here")
+    tv = sub.add_parser(
+        "topview",
+        help="the guidance images warped onto the belt (or a top plate) and merged, in mm",
+    )
+    tv.add_argument(
+        "--image",
+        action="append",
+        required=True,
+        metavar="[CAMERA=]IMG",
+        help="a guidance camera's image (CAMERA: its name, default guidance); once per camera",
+    )
+    tv.add_argument("--out", type=Path, required=True, metavar="PNG", help="the merged top view")
+    tv.add_argument("--height-mm", type=float, help="the plane above the belt (default 0)")
+    tv.add_argument("--product", help="the plane of this type's top plate instead")
+    tv.add_argument("--mm-per-px", type=float, default=2.0, help="the top view's pixel (2 mm)")
     _add_calib(sub)
     ex = sub.add_parser("export", help="a checkpoint as an ONNX file, checked in onnxruntime")
     ex.add_argument("--checkpoint", type=Path, default=REFERENCE_MODEL, help="checkpoint (.pt)")
@@ -452,6 +478,17 @@ def build_parser() -> argparse.ArgumentParser:
     ce.add_argument(
         "--label-wrong", type=float, default=0.1, help="share of units with another type's"
     )
+    ce.add_argument(
+        "--belt-speed",
+        type=float,
+        metavar="MM_S",
+        help="the belt runs at this speed, the arm follows it (default: the cell's, 0: stopped)",
+    )
+    ce.add_argument(
+        "--no-second-look",
+        action="store_true",
+        help="no correction from the inspection camera's reading",
+    )
     rs = sub.add_parser(
         "robot-sim", help="a simulated controller reading the exchange area every cycle"
     )
@@ -512,9 +549,9 @@ def _add_calib(sub) -> None:
     )
     intr.add_argument(
         "--camera",
-        choices=["guidance", "inspection"],
         default="guidance",
-        help="which camera --update-cell updates",
+        help="which camera --update-cell updates: guidance, inspection, or a further "
+        "guidance camera's name (extra_guidance)",
     )
     eih = calib.add_parser(
         "eye-in-hand", help="the gripper camera's pose on the flange, T_robot_eih"
@@ -532,6 +569,11 @@ def _add_calib(sub) -> None:
     common(eth, "the fixed camera's board images")
     eth.add_argument(
         "--method", choices=METHOD_NAMES, default="park", help="calibrateHandEye's method"
+    )
+    eth.add_argument(
+        "--camera",
+        default="guidance",
+        help="which guidance camera --update-cell updates (a further one by its name)",
     )
     short = calib.add_parser(
         "eye-to-hand-from-eih",
@@ -552,6 +594,11 @@ def _add_calib(sub) -> None:
         help="T_robot_eih (eye-in-hand's output; default: the cell's)",
     )
     common(short, None, intrinsics=False)
+    short.add_argument(
+        "--camera",
+        default="guidance",
+        help="which guidance camera --update-cell updates (a further one by its name)",
+    )
 
 
 METHOD_NAMES = ["tsai", "park", "horaud", "andreff", "daniilidis"]
@@ -747,6 +794,101 @@ def cmd_locate_eval(args: argparse.Namespace, cell: Cell, catalogue: Catalogue) 
     return out
 
 
+def cmd_seam_eval(args: argparse.Namespace, cell: Cell, catalogue: Catalogue) -> dict:
+    """The joint fit over the cell's guidance cameras on rendered units
+    (inference.multiview.seam_accuracy): units straddling two fields of view against
+    units seen whole by one camera."""
+    from inference.locator import load_locate_config
+    from inference.multiview import seam_accuracy
+    from mixline.fileio import atomic_write_text
+    from train.evaluate import load_runner
+
+    if args.units < 1:
+        raise UsageError(f"--units must be at least 1, got {args.units}")
+    if len(cell.views) < 2:
+        raise UsageError(
+            f"{args.cell} has one guidance camera; the seam needs two (extra_guidance: "
+            "configs/cell_wide.yaml)"
+        )
+    config, model = load_locate_config(args.config)
+    network = load_runner(args.model or model, threads=config.threads)
+    overrides = (f"cell={Path(args.cell).resolve()}", f"products={Path(args.products).resolve()}")
+    out = {
+        "model": str(args.model or model),
+        "cell": str(args.cell),
+        **seam_accuracy(cell, network, config, args.units, args.seed, overrides),
+    }
+    if args.json:
+        atomic_write_text(args.json, _dumps(out) + "\n")
+    return out
+
+
+def cmd_topview(args: argparse.Namespace, cell: Cell, catalogue: Catalogue) -> dict:
+    """Each guidance image rectified onto a plane of the belt frame (inference.topview),
+    merged into --out with a 100 mm grid; where two cameras overlap, by how much their
+    views disagree (their mutual calibration at that plane)."""
+    import cv2
+
+    from inference.topview import TopGrid, merge, rectify, view_offset_mm
+    from mixline.fileio import atomic_write_bytes
+
+    if args.product and args.height_mm is not None:
+        raise UsageError("give --height-mm or --product, not both")
+    height = _product(catalogue, args.product).height_mm if args.product else args.height_mm or 0.0
+    if not (np.isfinite(args.mm_per_px) and args.mm_per_px > 0):
+        raise UsageError(f"--mm-per-px must be > 0, got {args.mm_per_px}")
+    views = {v.name: v for v in cell.views}
+    margin = 150.0  # the belt around the usable area
+    grid = TopGrid(cell.usable_area_mm + np.array([[-margin, margin]]), args.mm_per_px)
+    warped = {}
+    for item in args.image:
+        name, _, path = item.rpartition("=")
+        name = name or "guidance"
+        if name not in views:
+            raise UsageError(
+                f"--image {item}: no guidance camera {name!r}; the cell has {list(views)}"
+            )
+        if name in warped:
+            raise UsageError(f"--image: camera {name!r} given twice")
+        v = views[name]
+        image = read_image(Path(path), grey=True)
+        T_eth_belt = se3.compose(se3.invert(v.T_base_eth), cell.T_base_belt)
+        try:
+            warped[name] = rectify(image, v.camera, T_eth_belt, grid, height)
+        except ValueError as exc:
+            raise UsageError(f"--image {item}: {exc}") from None
+    top = cv2.cvtColor(merge(list(warped.values())), cv2.COLOR_GRAY2BGR)
+    # A 100 mm grid, the belt frame's axes brighter, the usable area outlined.
+    for x in np.arange(np.ceil(grid.area_mm[0, 0] / 100) * 100, grid.area_mm[0, 1], 100):
+        c = round(float(grid.pixel([[x, 0.0]])[0, 0]))
+        cv2.line(top, (c, 0), (c, top.shape[0]), (0, 160, 255) if x == 0 else (0, 90, 150), 1)
+    for y in np.arange(np.ceil(grid.area_mm[1, 0] / 100) * 100, grid.area_mm[1, 1], 100):
+        r = round(float(grid.pixel([[0.0, y]])[0, 1]))
+        cv2.line(top, (0, r), (top.shape[1], r), (0, 160, 255) if y == 0 else (0, 90, 150), 1)
+    (x0, x1), (y0, y1) = cell.usable_area_mm
+    a, b = np.round(grid.pixel([[x0, y1], [x1, y0]])).astype(int)
+    cv2.rectangle(top, tuple(a), tuple(b), (80, 220, 80), 1)
+    _, buf = cv2.imencode(".png", top)
+    atomic_write_bytes(args.out, buf.tobytes())
+    offsets = {}
+    names = list(warped)
+    for i, a_name in enumerate(names):
+        for b_name in names[i + 1 :]:
+            try:
+                d, n = view_offset_mm(*warped[a_name], *warped[b_name], grid)
+                offsets[f"{b_name} vs {a_name}"] = {"dx_mm": d[0], "dy_mm": d[1], "overlap_px": n}
+            except ValueError as exc:
+                offsets[f"{b_name} vs {a_name}"] = {"problem": str(exc)}
+    return {
+        "out": str(args.out),
+        "cameras": names,
+        "height_mm": height,
+        "mm_per_px": args.mm_per_px,
+        "area_mm": grid.area_mm.tolist(),
+        "offsets": offsets,
+    }
+
+
 def _locate_text(results: list[dict]) -> str:
     """One image: indented JSON; several: one compact JSON object per line."""
     if len(results) == 1:
@@ -871,8 +1013,10 @@ def cmd_cell(args: argparse.Namespace, cell: Cell, catalogue: Catalogue) -> dict
     from mixline.closed_loop import (
         ALL,
         BUDGET,
+        BeltSim,
         CellSim,
         CellSimError,
+        SecondLook,
         append_record,
         calibrated_cell,
         read_records,
@@ -894,8 +1038,14 @@ def cmd_cell(args: argparse.Namespace, cell: Cell, catalogue: Catalogue) -> dict
     if args.product != "mixed":
         _product(catalogue, args.product)
         overrides.append(f"unit.products=[{args.product}]")
+    speed = cell.belt_speed_mm_s if args.belt_speed is None else args.belt_speed
+    if not (np.isfinite(speed) and speed >= 0):
+        raise UsageError(f"--belt-speed must be a speed >= 0 in mm/s, got {speed}")
+    second_look = not (args.no_second_look or args.no_inspect)
     run = {
         "seed": args.seed,
+        "belt_speed_mm_s": speed,
+        "second_look": second_look,
         "product": args.product,
         "budget": bool(args.budget),
         "inspect": not args.no_inspect,
@@ -921,7 +1071,17 @@ def cmd_cell(args: argparse.Namespace, cell: Cell, catalogue: Catalogue) -> dict
     print("calibrating the simulated cell ...", file=sys.stderr, flush=True)
     belief, calibration = calibrated_cell(cell, seed=args.seed)
     try:
-        sim = CellSim(cell, belief, network, config, args.seed, tuple(overrides), label_rates=rates)
+        sim = CellSim(
+            cell,
+            belief,
+            network,
+            config,
+            args.seed,
+            tuple(overrides),
+            label_rates=rates,
+            belt=BeltSim(speed_mm_s=speed) if speed > 0 else None,
+            second_look=SecondLook() if second_look else None,
+        )
     except CellSimError as exc:
         raise UsageError(str(exc)) from None
     budget = BUDGET if args.budget else (ALL,)
@@ -930,7 +1090,7 @@ def cmd_cell(args: argparse.Namespace, cell: Cell, catalogue: Catalogue) -> dict
         for i in range(len(records), args.trials):
             trial = sim.trial(i, budget, inspect=run["inspect"])
             record = trial_record(trial, budget)
-            label = trial["results"][ALL.name]["targets"][:1]
+            label = trial["results"][trial["main"]]["targets"][:1]
             if args.out:
                 if label and label[0].image is not None:
                     image = cv2.cvtColor(label[0].image, cv2.COLOR_RGB2BGR)
@@ -943,6 +1103,7 @@ def cmd_cell(args: argparse.Namespace, cell: Cell, catalogue: Catalogue) -> dict
         sim.close()
     out = {
         "trials": records,
+        "belt_speed_mm_s": speed,
         **summarise(records),
         "calibration": {k: {"mm": v[0], "deg": v[1]} for k, v in calibration.items()},
     }
@@ -950,6 +1111,7 @@ def cmd_cell(args: argparse.Namespace, cell: Cell, catalogue: Catalogue) -> dict
         _cell_sheet(args.out, records)
         _cell_table(args.out / "trials.csv", records)
         _cell_histograms(args.out / "histograms.png", records)
+        _cell_error_map(args.out / "error_map.png", records, cell)
         atomic_write_text(
             args.out / "summary.json", _dumps({k: v for k, v in out.items() if k != "trials"})
         )
@@ -1036,6 +1198,22 @@ def _cell_histograms(path: Path, records: list[dict], bins: int = 20) -> None:
     cv2.imwrite(str(path), image)
 
 
+def _cell_error_map(path: Path, records: list[dict], cell: Cell) -> None:
+    """error_map.png: the label's true error against where its unit stood in the
+    guidance image (mixline.closed_loop.error_map), the first look and, beside it,
+    after the second look when there was one."""
+    import cv2
+
+    from mixline.closed_loop import error_map
+
+    T_eth_belt = se3.compose(se3.invert(cell.T_base_eth), cell.T_base_belt)
+    args = (cell.guidance, T_eth_belt, cell.usable_area_mm)
+    panels = [error_map(records, *args, title="first look")]
+    if any(r.get("moves") for r in records):
+        panels.append(error_map(records, *args, key="corrected", title="after the second look"))
+    cv2.imwrite(str(path), np.hstack(panels))
+
+
 def _cell_sheet(out: Path, records: list[dict], n: int = 25) -> None:
     """contact_sheet.png in ``out``: the label's inspection images of the n trials with
     the largest true position error, worst first."""
@@ -1099,6 +1277,43 @@ def _cell_text(out: dict) -> str:
             "targets not sent: "
             + ", ".join(f"{n} ({why})" for why, n in sorted(out["not_sent"].items()))
         )
+    split = out.get("error_split") or {}
+    if split.get("n"):
+        lines.append(
+            "true error split: systematic (signed mean) "
+            f"{_fmt(split['systematic']['position_mm'], 2)} mm "
+            f"{_fmt(split['systematic']['angle_deg'], 2)} deg, random (std) "
+            f"{_fmt(split['random']['position_mm'], 2)} mm "
+            f"{_fmt(split['random']['angle_deg'], 2)} deg"
+        )
+    look = out.get("second_look")
+    if look:
+        lines += [
+            "second look (every target with an inspection image):",
+            row("before", look["before"]),
+            row("after", look["after"]),
+            row("label before", look["label_before"]),
+            row("label after", look["label_after"]),
+            "  correction moves per target: "
+            + ", ".join(f"{k}: {n}" for k, n in look["moves"].items())
+            + (
+                "; none made: "
+                + ", ".join(f"{n} ({why})" for why, n in look["not_corrected"].items())
+                if look["not_corrected"]
+                else ""
+            ),
+        ]
+    belt = out.get("belt")
+    if belt:
+        lines += [
+            f"belt at {out['belt_speed_mm_s']:.0f} mm/s, the label target on the units reached "
+            f"both ways ({belt['tracked']['n']}); the belt travelled "
+            f"{belt['travel_mm_median']:.0f} mm by the arm's arrival (median; "
+            f"{belt['travel_mm_max']:.0f} at most)",
+            row("belt followed", belt["tracked"]),
+            row("belt stopped", belt["stationary"]),
+            row("belt not followed", belt["untracked"]),
+        ]
     c = out["cycle"]
     lines.append(
         f"per unit: locate and targets {c['locate_ms_median']:.0f} ms (worst "
@@ -1189,6 +1404,8 @@ def main(argv: list[str] | None = None) -> int:
                 "targets": cmd_targets,
                 "locate": cmd_locate,
                 "locate-eval": cmd_locate_eval,
+                "seam-eval": cmd_seam_eval,
+                "topview": cmd_topview,
                 "run-line": cmd_run_line,
                 "cell": cmd_cell,
                 "reach": cmd_reach,

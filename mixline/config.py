@@ -13,6 +13,7 @@ Units are in the key names: ``*_mm``, ``*_deg``, ``*_px``. Poses are written eit
 
 from __future__ import annotations
 
+import re
 from collections.abc import Sequence
 from functools import cached_property
 from pathlib import Path
@@ -212,6 +213,14 @@ class LightScreenConfig(Strict):
     tolerance_mm: Positive
 
 
+class ExtraGuidance(Strict):
+    """A further guidance camera (a wide belt needs two): its camera and its pose in
+    the robot base, as T_base_eth is the first's."""
+
+    camera: CameraConfig
+    T_base_eth: Pose
+
+
 class CellConfig(Strict):
     cameras: Cameras
     T_base_eth: Pose
@@ -219,6 +228,18 @@ class CellConfig(Strict):
     robot: RobotConfig
     conveyor: ConveyorConfig
     light_screen: LightScreenConfig
+    #: Further guidance cameras by name (the first is cameras.guidance at T_base_eth).
+    extra_guidance: dict[str, ExtraGuidance] = {}
+
+    @model_validator(mode="after")
+    def _check_names(self) -> CellConfig:
+        for name in self.extra_guidance:
+            if name in ("guidance", "inspection") or not re.fullmatch(r"[a-z][a-z0-9_]*", name):
+                raise ValueError(
+                    f"extra_guidance: {name!r} must be a lower-case name (letters, digits, _) "
+                    "other than guidance and inspection"
+                )
+        return self
 
 
 # -- products ---------------------------------------------------------------------------

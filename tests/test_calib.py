@@ -480,3 +480,36 @@ def test_an_asymmetric_circle_grid_is_found_in_order():
     found = detect(image, board)
     assert found is not None and len(found.uv_px) == 44
     assert _homography_residual_px(found, H) < 0.5
+
+
+def test_a_further_guidance_cameras_pose_and_intrinsics_are_updated_in_place(tmp_path):
+    import shutil
+
+    from calib.cli import CalibError, _intrinsics_key, _pose_key, _update_cell
+    from mixline.cell import Cell
+    from mixline.config import CONFIG_DIR
+
+    cell = tmp_path / "cell_wide.yaml"
+    shutil.copy(CONFIG_DIR / "cell_wide.yaml", cell)
+    before = Cell.load(cell)
+    T = se3.compose(se3.translation([1.5, -2.0, 0.5]), before.views[1].T_base_eth)
+    K = np.array([[1600.0, 0, 1290.0], [0, 1601.0, 970.0], [0, 0, 1]])
+    changes = {
+        _pose_key("guidance_2"): T,
+        _intrinsics_key("guidance_2"): {
+            "K": K,
+            "dist": [-0.1, 0.05, 0.0, 0.0, -0.01],
+            "image_size": (2592, 1944),
+        },
+    }
+    _update_cell(cell, changes)
+    after = Cell.load(cell)
+    np.testing.assert_allclose(after.views[1].T_base_eth, T, atol=1e-8)
+    np.testing.assert_allclose(after.views[1].camera.K, K)
+    np.testing.assert_allclose(after.views[1].camera.dist, [-0.1, 0.05, 0, 0, -0.01])
+    # The first camera and the comments as they were.
+    np.testing.assert_allclose(after.T_base_eth, before.T_base_eth)
+    np.testing.assert_allclose(after.guidance.K, before.guidance.K)
+    assert "# A wide belt" in cell.read_text()
+    with pytest.raises(CalibError, match="no guidance camera 'guidance_9'"):
+        _update_cell(cell, {_pose_key("guidance_9"): T})

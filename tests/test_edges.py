@@ -285,3 +285,41 @@ def test_shaded_edges_do_not_tilt_the_plate(monkeypatch):
     at_face_value, with_offsets = np.mean(errors[1e-6]), np.mean(errors[0.3])
     assert at_face_value > 0.2  # the shading matters
     assert with_offsets < 0.4 * at_face_value, (with_offsets, at_face_value)
+
+
+def test_two_cameras_refine_one_pose_in_the_base_even_with_half_a_view():
+    """Two cameras 400 mm apart above a unit: the pose in the robot base fitted to both
+    outlines at once; with one image cut in half (the plate leaving its view), the
+    other's outline and the half left still hold it."""
+    from inference.edges import EdgeView, refine_pose_views
+
+    camera = scaled_camera(CELL.guidance, 0.25)
+    K, size = camera.K, (camera.width_px, camera.height_px)
+    T_base_object = se3.compose(CELL.T_base_eth, _centred_unit())
+    along = T_base_object[:3, 0]  # the unit's width: both cameras above its plate
+    T_eth_base = [
+        se3.invert(se3.compose(se3.translation(d * along), CELL.T_base_eth)) for d in (-200, 200)
+    ]
+    images = [render_plate(PRODUCT, T @ T_base_object, K, np.zeros(5), size) for T in T_eth_base]
+    start = perturb(T_base_object, np.r_[np.radians([0.3, -0.2, 0.25]), [2.0, -3.0, 4.0]])
+    views = [EdgeView(im, K, np.zeros(5), T) for im, T in zip(images, T_eth_base, strict=True)]
+    fit = refine_pose_views(views, PRODUCT, start, search_px=6.0)
+    d_mm, a_rad = se3.pose_difference(fit.T_eth_object, T_base_object)
+    assert d_mm < 0.1 and np.degrees(a_rad) < 0.01, (d_mm, np.degrees(a_rad))
+    # One view alone, in the base frame, is refine_pose in the camera's.
+    alone = refine_pose_views(views[:1], PRODUCT, start, search_px=6.0)
+    own = refine_pose(images[0], K, np.zeros(5), PRODUCT, T_eth_base[0] @ start, search_px=6.0)
+    np.testing.assert_allclose(T_eth_base[0] @ alone.T_eth_object, own.T_eth_object, atol=1e-6)
+    # The first camera's image cut through the plate: the fit still holds.
+    half = images[0].copy()
+    u_mid = int(
+        project_points(
+            se3.transform_points(T_eth_base[0] @ T_base_object, PRODUCT.top_plate_corners_mm),
+            K,
+            np.zeros(5),
+        )[:, 0].mean()
+    )
+    half[:, u_mid:] = 0.25
+    views[0] = EdgeView(half, K, np.zeros(5), T_eth_base[0])
+    fit = refine_pose_views(views, PRODUCT, start, search_px=6.0)
+    assert se3.pose_difference(fit.T_eth_object, T_base_object)[0] < 0.2

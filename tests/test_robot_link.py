@@ -22,15 +22,17 @@ def name():
 
 def test_the_layout_is_the_documented_one(name):
     with LinkWriter(name, slot_count=4) as w:
-        w.publish(pattern_slots(3, 2), timestamp_s=1234.5)
+        w.publish(pattern_slots(3, 2), timestamp_s=1234.5, belt_mm=-52.25)
         raw = bytes(w._shm.buf[: rl.HEADER_SIZE + 4 * rl.SLOT_SIZE])
     assert raw[:8] == b"MIXLINK\x00"
-    assert struct.unpack_from("<IIII", raw, 8) == (1, 4, 256, 128)
+    assert struct.unpack_from("<IIII", raw, 8) == (2, 4, 256, 128)
     seq, heartbeat = struct.unpack_from("<QQ", raw, 24)
     assert seq % 2 == 0 and seq == 4 and heartbeat == 2  # two updates: the first beat, one publish
     assert struct.unpack_from("<Q", raw, 48)[0] == 1  # update
     assert struct.unpack_from("<d", raw, 56)[0] == 1234.5  # timestamp
     assert struct.unpack_from("<I", raw, 64)[0] == 2  # count
+    assert struct.unpack_from("<d", raw, 72)[0] == -52.25  # belt_mm
+    assert raw[68:72] == bytes(4) and raw[80:128] == bytes(48)  # reserved
     slot1 = 128 + 256
     assert raw[slot1 : slot1 + 32].rstrip(b"\x00") == b"p3"
     assert raw[slot1 + 32 : slot1 + 64].rstrip(b"\x00") == b"t1-3"
@@ -44,9 +46,11 @@ def test_a_reader_sees_each_update_whole_and_the_heartbeat(name):
     with LinkWriter(name, slot_count=8) as w, LinkReader(name) as r:
         first = r.read()
         assert first.update == 0 and first.slots == () and first.heartbeat == 1
-        w.publish(pattern_slots(7, 3), timestamp_s=99.0)
+        assert first.belt_mm == 0.0
+        w.publish(pattern_slots(7, 3), timestamp_s=99.0, belt_mm=1250.5)
         snap = r.read()
         assert snap.update == 1 and snap.timestamp_s == 99.0 and len(snap.slots) == 3
+        assert snap.belt_mm == 1250.5
         assert snap.slots[2].target == "t2-7" and snap.slots[2].T_base_robot[1, 3] == 9.0
         w.beat()
         later = r.read()
@@ -237,6 +241,8 @@ def test_a_publish_that_fails_leaves_the_area_whole_and_readable(name):
         w.publish(pattern_slots(1))
         with pytest.raises((LinkError, ValueError)):
             w.publish(pattern_slots(2, 2), timestamp_s="soon")
+        with pytest.raises(LinkError, match="belt position"):
+            w.publish(pattern_slots(2, 2), belt_mm=float("nan"))
         snap = r.read()
         assert snap is not None and snap.update == 1 and follows_pattern(snap)
         w.publish(pattern_slots(2))

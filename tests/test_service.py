@@ -113,6 +113,13 @@ def test_the_routes_answer_and_a_png_is_located_or_says_why(parts):
             "TL", "TR", "BR", "BL"
         ]  # fmt: skip
         assert out["located"] is False and out["targets"] == [] and out["reason"]
+        assert "capture" not in out
+        r = client.post(
+            "/v1/locate",
+            params={"product": "compact-700", "capture_s": 1765000000.25, "belt_mm": 4210.5},
+            content=_png(),
+        )
+        assert r.json()["capture"] == {"time_s": 1765000000.25, "belt_mm": 4210.5}
         page = client.get("/")
         assert page.status_code == 200 and "<form" in page.text
 
@@ -151,6 +158,7 @@ def _light_screen(parts, name):
         (_png(), {"light_screen_mm": "5,5"}, 422, "no product type within"),
         (_png(), {"light_screen_mm": "wide"}, 422, "W,H in mm"),
         (_png(), {"product": "compact-700", "light_screen_mm": "1,1"}, 422, "not both"),
+        (_png(), {"belt_mm": "nan"}, 422, "belt_mm must be a finite number"),
     ],
 )
 def test_bad_input_gets_its_status_and_says_why(served, body, query, status, message):

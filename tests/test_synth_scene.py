@@ -167,3 +167,16 @@ def test_hanging_cables_cross_a_corner_sight_line_below_the_camera(tmp_path):
                 uv = synth.camera.project(low[None])[0]
                 assert synth.camera.in_image(uv[None])[0]
     assert hanging >= 10
+
+
+def test_exposures_of_one_rendering_differ_only_by_the_motion():
+    synth = Synthesizer(SynthSetup(), 5)
+    try:
+        image, _ = synth.render(synth.sample(2))
+        still, moving = synth.render_exposures(synth.sample(2), [(0.0, 0.0), (6.0, 0.0)])
+    finally:
+        synth.close()
+    np.testing.assert_array_equal(still, image)  # no motion: render()'s image, its noise
+    # The same noise: flat parts alike to a grey level, the edges smeared.
+    d = np.abs(moving.astype(int) - still.astype(int))
+    assert np.median(d) <= 1 and d.max() > 20

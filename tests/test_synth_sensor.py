@@ -63,3 +63,33 @@ def test_a_window_exposed_with_the_whole_image_level_is_that_part_of_its_exposur
         level_p99=float(np.percentile(grey * vignetting_gain(80, 60, 0.3), 99)),
     )
     np.testing.assert_array_equal(part, whole[10:30, 40:75])
+
+
+def test_a_motion_kernel_is_the_moving_segment_centred():
+    from data_synth.sensor import motion_kernel
+
+    k = motion_kernel(6.0, 0.0)
+    c = (np.array(k.shape) - 1) / 2
+    rows, cols = np.mgrid[: k.shape[0], : k.shape[1]]
+    assert k.sum() == pytest.approx(1.0, abs=1e-6)
+    assert (k * (cols - c[1])).sum() == pytest.approx(0.0, abs=1e-6)  # centred on the middle
+    assert np.all(k[rows != c[0]] == 0)  # along u only
+    # A uniform segment of 6 px: variance 36 / 12, and the bilinear splat of points spread
+    # evenly over the pixels adds the mean of f (1 - f), 1 / 6.
+    assert (k * (cols - c[1]) ** 2).sum() == pytest.approx(3.0 + 1 / 6, abs=0.005)
+    diagonal = motion_kernel(3.0, 4.0)
+    assert (diagonal * (rows - (diagonal.shape[0] - 1) / 2)).sum() == pytest.approx(0.0, abs=1e-6)
+
+
+def test_motion_blurs_edges_across_it_and_not_along_it():
+    from dataclasses import replace
+
+    grey = np.zeros((40, 40), np.float32)
+    grey[:, 20:] = 0.5  # a vertical edge
+    grey[30:, :] = 0.25  # and a horizontal one
+    plain = SensorParams(auto_exposure=False)
+    moving = replace(plain, motion_px=(8.0, 0.0))
+    still, blurred = (expose(grey, p, np.random.default_rng(0)) for p in (plain, moving))
+    row = blurred[10].astype(int)
+    assert row[14] == 0 and 0 < row[18] < row[22] < 127 and row[26] == 127  # an 8 px ramp
+    np.testing.assert_array_equal(blurred[28:32, 5], still[28:32, 5])  # along: unchanged

@@ -1,0 +1,429 @@
+"""A unit seen by several guidance cameras (a wide belt): one pose from every corner
+any camera found, by a joint fit, not an average of poses.
+
+The unit stands on the belt and its type gives its height, so its pose is three
+numbers in the belt frame: x, y (mm) and yaw (rad) of its object frame's origin on
+the plane of its top plate. Each camera's corners (undistorted through its own
+calibration) constrain the same three: ``plane_pose_views`` minimises their
+reprojection errors in all cameras at once, so a unit straddling two fields of view,
+two corners in each, is located like a unit seen whole. A corner found by two cameras
+must land on one place of the plate's plane in both: where it does not, one of them
+named it wrongly, and the camera that found fewer of the unit's corners (its view cut
+by the image's border) loses it; between cameras that found as many, the unit is
+refused. A corner found near an image's border is not used: a
+plate cut by the border makes a corner of its own there.
+
+The joint fit of the corners then starts the outline fit over every camera at once
+(inference.edges.refine_pose_views: the 6-DoF pose in the robot base against the top
+plate's outline in each image, each camera's part of it), as the one-camera pipeline
+refines its corners' pose; its tilt is checked as there.
+
+Frames and units: mm, rad; T_a_b is frame b in frame a (4, 4); uv in pixels.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from inference.decode import THRESHOLD
+from inference.edges import EdgeView, refine_pose_views
+from inference.pose import PoseError, fit_rigid_2d, jacobian, project, rays_on_plane, tilt_rad
+from mixline import se3
+from mixline.camera import undistort_pixels
+from mixline.cell import Cell, product_targets
+from mixline.config import Product
+
+CORNER_NAMES = ("TL", "TR", "BR", "BL")
+#: The corners' joint fit flat on the belt may miss them by this many times max_rms_px:
+#: it cannot tilt, the outline fit after it can.
+PLANE_RMS_FACTOR = 3.0
+
+
+@dataclass(frozen=True)
+class View:
+    """One camera's corners of a unit: xyz_object_mm (N, 3) the corners' places on the
+    product, uv_px (N, 2) where they were found (undistorted pixels), K (3, 3),
+    T_eth_belt (4, 4) the belt in this camera (its calibration)."""
+
+    xyz_object_mm: np.ndarray
+    uv_px: np.ndarray
+    K: np.ndarray
+    T_eth_belt: np.ndarray
+
+
+def T_belt_object(p: np.ndarray, height_mm: float) -> np.ndarray:
+    """(4, 4) the object frame on the belt for p = (x mm, y mm, yaw rad), its origin on
+    the plane z = height_mm (the top plate's)."""
+    return se3.make_T(se3.Rz(float(p[2])), [float(p[0]), float(p[1]), float(height_mm)])
+
+
+def plane_pose_views(
+    views: list[View], height_mm: float, sigma_px: float, iterations: int = 10
+) -> tuple[np.ndarray, np.ndarray, float]:
+    """The joint fit (module docstring) over every view's corners, at least two in
+    all: (T_belt_object (4, 4) mm, the 1-sigma covariance (3, 3) of (x mm, y mm, yaw
+    rad) for corners sigma_px off, the reprojection error's rms over all corners, px).
+    PoseError when there are too few corners or a ray misses the plane."""
+    views = [v for v in views if len(v.uv_px)]
+    n = sum(len(v.uv_px) for v in views)
+    if n < 2:
+        raise PoseError(f"the joint fit needs at least 2 corners, got {n}")
+    # Start: each corner's ray on the plane, and the product's corners fitted to them.
+    on_plane = np.concatenate([rays_on_plane(v.uv_px, v.K, v.T_eth_belt, height_mm) for v in views])
+    on_product = np.concatenate([v.xyz_object_mm[:, :2] for v in views])
+    yaw, t = fit_rigid_2d(on_product, on_plane)
+    p = np.array([t[0], t[1], yaw])
+
+    def residual(q):
+        T = T_belt_object(q, height_mm)
+        return np.concatenate(
+            [(project(v.T_eth_belt @ T, v.xyz_object_mm, v.K) - v.uv_px).ravel() for v in views]
+        )
+
+    steps = np.array([1e-3, 1e-3, 1e-6])
+    for _ in range(iterations):  # Gauss-Newton on the reprojection error
+        J = jacobian(residual, p, steps)
+        step = np.linalg.lstsq(J, -residual(p), rcond=None)[0]
+        p = p + step
+        if np.all(np.abs(step) < [1e-7, 1e-7, 1e-10]):
+            break
+    J = jacobian(residual, p, steps)
+    rms = float(np.sqrt(np.mean(residual(p).reshape(-1, 2) ** 2) * 2))
+    return T_belt_object(p, height_mm), sigma_px**2 * np.linalg.pinv(J.T @ J), rms
+
+
+@dataclass
+class MultiLocation:
+    """The plain result for one unit under several cameras (to_json for the keys)."""
+
+    located: bool
+    reason: str
+    product: str
+    corners: dict[str, list[dict]] = field(default_factory=dict)
+    T_base_object: np.ndarray | None = None
+    sigma: dict | None = None
+    reprojection_error_px: float | None = None
+    targets: list[dict] = field(default_factory=list)
+    timing_ms: dict[str, float] = field(default_factory=dict)
+
+    def to_json(self) -> dict:
+        return {
+            "located": self.located,
+            "reason": self.reason,
+            "product": self.product,
+            "corners": self.corners,
+            "T_base_object": None if self.T_base_object is None else self.T_base_object.tolist(),
+            "sigma": self.sigma,
+            "reprojection_error_px": self.reprojection_error_px,
+            "targets": self.targets,
+            "timing_ms": self.timing_ms,
+        }
+
+
+class MultiLocator:
+    """The locate pipeline over every guidance camera of a cell (Cell.views): the
+    network on each image (inference.locator's, the same decoding), then the joint
+    fit. config: inference.locator.LocateConfig (min_corners, corner_sigma_px);
+    agree_mm: how far one corner seen by two cameras may land apart on the plate's
+    plane; max_rms_px: the joint fit's largest reprojection rms (of the corners, also
+    after the outline fit); border_px: corners found nearer an image's border are not
+    used (full-resolution pixels)."""
+
+    def __init__(
+        self,
+        cell: Cell,
+        network,
+        config=None,
+        agree_mm: float = 15.0,
+        max_rms_px: float = 3.0,
+        border_px: float = 24.0,
+    ):
+        from inference.locator import LocateConfig, Locator
+
+        self.cell = cell
+        self.config = config or LocateConfig()
+        self.agree_mm, self.max_rms_px, self.border_px = agree_mm, max_rms_px, border_px
+        self.locators = {
+            v.name: Locator(
+                replace(cell, guidance=v.camera, T_base_eth=v.T_base_eth, extra_guidance=()),
+                network,
+                self.config,
+            )
+            for v in cell.views
+        }
+
+    def _agree(self, cams: dict, product: Product) -> str:
+        """A corner found by several cameras must land on one place of the plate's
+        plane in all (within agree_mm). Where it does not, the camera that found fewer
+        corners of the unit (a plate cut by its border, most likely) loses that corner
+        (cams' used flags changed in place); between cameras that found as many the
+        unit is refused: the reason, or ""."""
+        places = {}
+        for name, (found, ok) in cams.items():
+            if not ok.any():
+                continue
+            locator = self.locators[name]
+            ideal = undistort_pixels(found.uv_px[ok], found.camera.K, found.camera.dist)
+            xy = rays_on_plane(ideal, found.camera.K, locator.T_eth_belt, product.height_mm)
+            for k, p in zip(np.flatnonzero(ok), xy, strict=True):
+                places.setdefault(int(k), []).append((name, p))
+        for k, at in places.items():
+            spread = max(np.linalg.norm(a[1] - b[1]) for a in at for b in at)
+            if spread <= self.agree_mm:
+                continue
+            count = {c: int(cams[c][1].sum()) for c, _ in at}
+            most = max(count.values())
+            if list(count.values()).count(most) > 1:
+                names = " and ".join(c for c, _ in at)
+                return (
+                    f"corner {CORNER_NAMES[k]}: {names} put it {spread:.0f} mm apart "
+                    f"(at most {self.agree_mm:g})"
+                )
+            for c in count:
+                if count[c] < most:
+                    cams[c][1][k] = False
+        return ""
+
+    def _outline_problem(self, fit, views, T_belt_object, product, sigma_px, scale) -> str:
+        """Why the outline fit over the cameras is not to be trusted, or "": the
+        one-camera pipeline's checks (inference.locator): edges found both ways round,
+        fitted closely, the corners found within 3 sigma (median over every camera),
+        the plate at the type's height above the belt."""
+        from inference.locator import MAX_OUTLINE_SCALE_PX
+
+        used = {name for name, n in fit.points.items() if n > 0}
+        if not (used & {"back", "front"} and used & {"left", "right"}):
+            return f"only the {' and '.join(sorted(used))} edge(s) found"
+        limit_px = MAX_OUTLINE_SCALE_PX / scale
+        if fit.scale_px > limit_px:
+            return f"the edges scatter {fit.scale_px:.2f} px about it (limit {limit_px:.2f})"
+        off = float(np.median(_off_px(views, T_belt_object)))
+        if off > 3 * sigma_px:
+            return f"it puts the corners {off:.1f} px from those found (limit {3 * sigma_px:.1f})"
+        centre = [[product.width_mm / 2, product.depth_mm / 2, 0.0]]
+        height = float(se3.transform_points(T_belt_object, centre)[0, 2])
+        if abs(height - product.height_mm) > self.config.height_tolerance_mm:
+            return (
+                f"it puts the plate {height:.0f} mm above the belt, "
+                f"{product.name} is {product.height_mm:g} mm high"
+            )
+        return ""
+
+    def locate(self, images: dict[str, np.ndarray], product: Product) -> MultiLocation:
+        """The unit of type ``product`` in one image per camera (by name; a camera may
+        be left out): a MultiLocation, never an exception for what the images show."""
+        start = time.perf_counter()
+        unknown = sorted(set(images) - set(self.locators))
+        if unknown:
+            raise ValueError(f"no guidance camera {unknown}; the cell has {list(self.locators)}")
+        out = MultiLocation(False, "", product.name)
+        cams, scale = {}, 1.0  # per camera: its Found, the corners used (4,) bool
+        for name, image in images.items():
+            found = self.locators[name].corners(image)
+            scale = found.r  # working / full resolution (the same for every camera)
+            margin = self.border_px * found.grey.shape[1] / found.camera.width_px
+            ok = (found.score > THRESHOLD) & found.camera.in_image(found.uv_px, margin)
+            cams[name] = (found, ok)
+            out.corners[name] = [
+                {"name": n, "uv_px": found.uv_px[k].tolist(), "score": float(found.score[k])}
+                for k, n in enumerate(CORNER_NAMES)
+                if ok[k]
+            ]
+        out.timing_ms["network"] = 1000 * (time.perf_counter() - start)
+        if problem := self._agree(cams, product):
+            out.reason = problem
+            return out
+        views, outline, seen = [], [], set()
+        for name, (found, ok) in cams.items():
+            locator = self.locators[name]
+            T_cam_base = se3.invert(locator.cell.T_base_eth)
+            prior = np.where(ok[:, None], found.uv_px, np.nan)
+            outline.append(
+                EdgeView(found.grey, found.camera.K, found.camera.dist, T_cam_base, prior)
+            )
+            if ok.any():
+                ideal = undistort_pixels(found.uv_px[ok], found.camera.K, found.camera.dist)
+                corners = product.top_plate_corners_mm[ok]
+                views.append(View(corners, ideal, found.camera.K, locator.T_eth_belt))
+                seen.update(int(k) for k in np.flatnonzero(ok))
+        missing = [CORNER_NAMES[k] for k in range(4) if k not in seen]
+        if not seen:
+            out.reason = "no unit: no corner found by any camera"
+            return out
+        if len(seen) < self.config.min_corners:
+            out.reason = f"corners not found: {', '.join(missing)}"
+            return out
+        sigma_px = self.config.corner_sigma_px / scale
+        try:
+            T, cov, rms = plane_pose_views(views, product.height_mm, sigma_px)
+        except PoseError as exc:
+            out.reason = str(exc)
+            return out
+        out.reprojection_error_px = rms
+        # Flat on the plate's plane, a unit tilted by a degree leaves pixels.
+        if rms > PLANE_RMS_FACTOR * self.max_rms_px:
+            out.reason = (
+                f"the corners do not fit one pose: {rms:.1f} px rms "
+                f"(at most {PLANE_RMS_FACTOR * self.max_rms_px:g} flat on the belt)"
+            )
+            return out
+        t0 = time.perf_counter()
+        try:
+            fit = refine_pose_views(
+                outline,
+                product,
+                se3.compose(self.cell.T_base_belt, T),
+                corner_sigma_px=sigma_px,
+                search_px=self.config.outline_search_px / scale,
+            )
+        except PoseError as exc:
+            out.reason = f"the top plate's outline: {exc}"
+            return out
+        out.timing_ms["outline"] = 1000 * (time.perf_counter() - t0)
+        T_belt_fit = se3.compose(se3.invert(self.cell.T_base_belt), fit.T_eth_object)
+        out.reprojection_error_px = _rms(views, T_belt_fit)
+        if problem := self._outline_problem(fit, views, T_belt_fit, product, sigma_px, scale):
+            out.reason = f"the top plate's outline: {problem}"
+            return out
+        tilt = float(np.degrees(tilt_rad(T_belt_fit, np.eye(4))))
+        if tilt > self.config.max_tilt_deg:
+            out.reason = (
+                f"not seated flat: tilted {tilt:.1f} deg (limit {self.config.max_tilt_deg:g})"
+            )
+            return out
+        out.located = True
+        out.T_base_object = fit.T_eth_object
+        out.sigma = {
+            "xy_mm": np.sqrt(np.diag(cov)[:2]).tolist(),
+            "yaw_deg": float(np.degrees(np.sqrt(cov[2, 2]))),
+        }
+        if missing:
+            out.reason = f"from {len(seen)} corners ({', '.join(missing)} not found)"
+        T_eth_object = se3.compose(se3.invert(self.cell.T_base_eth), out.T_base_object)
+        out.targets = [s.to_json() for s in product_targets(self.cell, product, T_eth_object)]
+        out.timing_ms["total"] = 1000 * (time.perf_counter() - start)
+        return out
+
+
+def seam_accuracy(
+    cell: Cell, network, config, n: int, seed: int, synth_overrides=(), progress: bool = True
+) -> dict:
+    """n units rendered on the cell's belt under every guidance camera (data_synth, at
+    the cameras' full resolution, each camera exactly where the cell has it), located
+    by the joint fit and, where one camera sees all four corners, by that camera alone
+    with the default pipeline (inference.locator). Errors: T_base_object against the
+    truth, the distance between origins (mm) and the rotation's angle (deg). Returns
+    {"n", "groups": {"whole" (some camera sees all four corners), "straddling" (every
+    corner seen, by no camera all four), "other" (a corner hidden or out of every
+    view)}: {"n", "located", "position_mm", "angle_deg", "reasons"}, "whole_one_camera"
+    (the same units by the one camera's default pipeline), "views_seen": how many
+    units each camera saw a corner of}."""
+    from collections import Counter
+
+    from data_synth.config import SynthSetup
+    from data_synth.scene import Synthesizer
+    from inference.accuracy import _stats
+    from inference.locator import Locator
+    from mixline.progress import Progress
+
+    overrides = (
+        "unit.empty_fraction=0",
+        "camera.scale=1.0",
+        "camera.pose_error.rotation_deg=0",
+        "camera.pose_error.translation_mm=0",
+        *synth_overrides,
+    )
+    synth = Synthesizer(SynthSetup(overrides=overrides), seed)
+    multi = MultiLocator(cell, network, config)
+    single = {
+        v.name: Locator(
+            replace(cell, guidance=v.camera, T_base_eth=v.T_base_eth, extra_guidance=()),
+            network,
+            config,
+        )
+        for v in cell.views
+    }
+    names = [v.name for v in cell.views]
+    rows: dict[str, list] = {"whole": [], "straddling": [], "other": [], "whole_one_camera": []}
+    seen_by = Counter()
+    bar = Progress(n, "seam", unit="units") if progress else None
+    try:
+        for i in range(n):
+            sample = synth.sample(i)
+            rendered = synth.render_views(sample)
+            vis = np.array([c.visibility for _, c in rendered])  # (cameras, 4)
+            images = {name: im for name, (im, _) in zip(names, rendered, strict=True)}
+            for name, v in zip(names, vis, strict=True):
+                seen_by[name] += bool((v == 2).any())
+            whole = np.flatnonzero((vis == 2).all(axis=1))
+            if whole.size:
+                group = "whole"
+            elif (vis == 2).any(axis=0).all():
+                group = "straddling"
+            else:
+                group = "other"
+            loc = multi.locate(images, sample.product)
+            rows[group].append(
+                _row(loc.located, loc.reason, loc.T_base_object, sample.T_base_object)
+            )
+            if whole.size:
+                name = names[whole[0]]
+                one = single[name].locate(images[name], sample.product)
+                T = None
+                if one.located:
+                    T = se3.compose(single[name].cell.T_base_eth, one.T_eth_object)
+                rows["whole_one_camera"].append(
+                    _row(one.located, one.reason, T, sample.T_base_object)
+                )
+            if bar:
+                bar.update()
+    finally:
+        if bar:
+            bar.close()
+        synth.close()
+
+    def summary(rs):
+        ok = [r for r in rs if r["located"]]
+        return {
+            "n": len(rs),
+            "located": len(ok) / len(rs) if rs else None,
+            "position_mm": _stats([r["mm"] for r in ok]),
+            "angle_deg": _stats([r["deg"] for r in ok]),
+            "reasons": dict(Counter(r["reason"].split(":")[0] for r in rs if not r["located"])),
+        }
+
+    return {
+        "n": n,
+        "seed": seed,
+        "groups": {g: summary(rows[g]) for g in ("whole", "straddling", "other")},
+        "whole_one_camera": summary(rows["whole_one_camera"]),
+        "views_seen": dict(seen_by),
+    }
+
+
+def _off_px(views: list[View], T_belt_object: np.ndarray) -> np.ndarray:
+    """(N,) each corner's distance (px) from where T_belt_object (4, 4) puts it."""
+    return np.concatenate(
+        [
+            np.linalg.norm(
+                project(v.T_eth_belt @ T_belt_object, v.xyz_object_mm, v.K) - v.uv_px, axis=1
+            )
+            for v in views
+        ]
+    )
+
+
+def _rms(views: list[View], T_belt_object: np.ndarray) -> float:
+    """The corners' reprojection rms (px) over every view at T_belt_object (4, 4)."""
+    return float(np.sqrt(np.mean(_off_px(views, T_belt_object) ** 2)))
+
+
+def _row(located: bool, reason: str, T: np.ndarray | None, truth: np.ndarray) -> dict:
+    row = {"located": bool(located and T is not None), "reason": reason}
+    if row["located"]:
+        d_mm, a_rad = se3.pose_difference(T, truth)
+        row |= {"mm": float(d_mm), "deg": float(np.degrees(a_rad))}
+    return row
