@@ -157,10 +157,14 @@ class SynthSetup:
             raise ConfigError(self.path, "camera.scale", str(exc)) from None
 
     def resolved(self) -> dict:
-        """Everything that decides the images: the synth config, cell and catalogue."""
+        """Everything that decides the images: the synth config, cell and catalogue.
+        A dataset holds the first guidance camera's images: the cell's further guidance
+        cameras (extra_guidance) do not decide them and are left out."""
+        cell = self.cell_config.model_dump()
+        cell.pop("extra_guidance", None)
         return {
             "synth": self.config.model_dump(),
-            "cell": self.cell_config.model_dump(),
+            "cell": cell,
             "products": self.catalogue.model_dump(),
         }
 

@@ -195,6 +195,10 @@ class MultiLocator:
         from inference.locator import MAX_OUTLINE_SCALE_PX
 
         used = {name for name, n in fit.points.items() if n > 0}
+        # A unit lying across the seam shows each camera its near end's edge from
+        # outside (the lip, not the outline). With its long edges alone and the corners,
+        # the fit tilted such units by tenths of a degree (2.3 mm off at 0.6 deg on
+        # one): refused, as one camera refuses.
         if not (used & {"back", "front"} and used & {"left", "right"}):
             return f"only the {' and '.join(sorted(used))} edge(s) found"
         limit_px = MAX_OUTLINE_SCALE_PX / scale

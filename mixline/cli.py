@@ -364,7 +364,12 @@ def build_parser() -> argparse.ArgumentParser:
     )
     lo = sub.add_parser("locate", help="guidance image(s) -> the unit's pose and gripper targets")
     lo.add_argument(
-        "--image", type=Path, nargs="+", required=True, metavar="IMG", help="files or a folder"
+        "--image",
+        type=Path,
+        nargs="+",
+        required=True,
+        metavar="IMG",
+        help="files or a folder; or one unit under several guidance cameras, CAMERA=IMG each",
     )
     lo.add_argument("--model", type=Path, help="ONNX or checkpoint (default: locate.yaml's)")
     lo.add_argument(
@@ -738,6 +743,9 @@ def cmd_locate(args: argparse.Namespace, cell: Cell, catalogue: Catalogue) -> li
         products = [identify(catalogue, w, h, cell.light_screen_tolerance_mm).product]
     else:
         products = list(catalogue.products)
+    named = [str(p) for p in args.image if "=" in str(p) and not Path(p).exists()]
+    if named:
+        return [_locate_views(args, cell, config, model, products, named)]
     paths = _image_paths(args.image)
     overlay_dir = args.overlay if args.overlay and len(paths) > 1 else None
     if overlay_dir:
@@ -770,6 +778,42 @@ def cmd_locate(args: argparse.Namespace, cell: Cell, catalogue: Catalogue) -> li
         text = _locate_text(results)
         atomic_write_text(args.json, text + "\n")
     return results
+
+
+def _locate_views(args, cell: Cell, config, model, products, named: list[str]) -> dict:
+    """One unit from several guidance cameras' images, --image CAMERA=IMG each
+    (inference.multiview): the joint fit's result."""
+    from inference.multiview import MultiLocator
+    from mixline.fileio import atomic_write_text
+    from train.evaluate import load_runner
+
+    if len(named) != len(args.image):
+        raise UsageError("--image: give every image as CAMERA=IMG when one is")
+    if len(products) != 1:
+        raise UsageError(
+            "one unit under several cameras needs its type: --product or --light-screen"
+        )
+    if args.overlay:
+        raise UsageError("--overlay draws one camera's image; leave it out with CAMERA=IMG")
+    views = [v.name for v in cell.views]
+    images = {}
+    for item in named:
+        name, _, path = item.partition("=")
+        if name not in views:
+            raise UsageError(f"--image {item}: no guidance camera {name!r}; the cell has {views}")
+        if name in images:
+            raise UsageError(f"--image: camera {name!r} given twice")
+        images[name] = read_image(Path(path))
+    multi = MultiLocator(cell, load_runner(model, threads=config.threads), config)
+    try:
+        loc = multi.locate(images, products[0])
+    except ValueError as exc:  # LocateInputError: an image the pipeline cannot take
+        raise UsageError(str(exc)) from None
+    out = {"images": {n: p.partition("=")[2] for n, p in zip(images, named, strict=True)}}
+    out |= loc.to_json()
+    if args.json:
+        atomic_write_text(args.json, _dumps(out) + "\n")
+    return out
 
 
 def cmd_locate_eval(args: argparse.Namespace, cell: Cell, catalogue: Catalogue) -> dict:

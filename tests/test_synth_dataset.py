@@ -268,3 +268,21 @@ def test_overrides_change_the_images_and_the_fingerprint(tmp_path):
     with pytest.raises(ConfigError, match=r"section\.key=value"):
         generate(CONFIG, tmp_path / "ds", 1, seed=1, progress=False, overrides=["camera"])
     assert not (tmp_path / "ds").exists()
+
+
+def test_a_further_guidance_camera_leaves_the_datasets_fingerprint_alone(tmp_path):
+    """A dataset holds the first camera's images: the wide cell without its second
+    camera renders the same, and is the same dataset; its wider belt is not."""
+    from data_synth.config import SynthSetup
+    from mixline.config import CONFIG_DIR
+
+    wide = (CONFIG_DIR / "cell_wide.yaml").read_text()
+    cell = tmp_path / "cell.yaml"
+
+    def fingerprint(text):
+        cell.write_text(text)
+        return SynthSetup(CONFIG, [f"cell={cell}"]).fingerprint()
+
+    both = fingerprint(wide)
+    assert fingerprint(wide[: wide.index("\nextra_guidance:")] + "\n") == both
+    assert fingerprint(wide.replace("y_mm: [-1100, 1100]", "y_mm: [-550, 550]")) != both
