@@ -796,20 +796,21 @@ def _locate_views(args, cell: Cell, config, model, products, named: list[str]) -
     if args.overlay:
         raise UsageError("--overlay draws one camera's image; leave it out with CAMERA=IMG")
     views = [v.name for v in cell.views]
-    images = {}
+    paths = {}
     for item in named:
         name, _, path = item.partition("=")
         if name not in views:
             raise UsageError(f"--image {item}: no guidance camera {name!r}; the cell has {views}")
-        if name in images:
+        if name in paths:
             raise UsageError(f"--image: camera {name!r} given twice")
-        images[name] = read_image(Path(path))
+        paths[name] = Path(path)
+    images = {name: read_image(path) for name, path in paths.items()}
     multi = MultiLocator(cell, load_runner(model, threads=config.threads), config)
     try:
         loc = multi.locate(images, products[0])
     except ValueError as exc:  # LocateInputError: an image the pipeline cannot take
         raise UsageError(str(exc)) from None
-    out = {"images": {n: p.partition("=")[2] for n, p in zip(images, named, strict=True)}}
+    out = {"images": {name: str(path) for name, path in paths.items()}}
     out |= loc.to_json()
     if args.json:
         atomic_write_text(args.json, _dumps(out) + "\n")

@@ -79,3 +79,28 @@ def test_a_unit_straddling_the_seam_is_located_from_both_cameras():
     assert loc.targets and all("T_base_robot" in t for t in loc.targets)
     with pytest.raises(ValueError, match="no guidance camera"):
         multi.locate({"guidance_7": images["guidance"]}, sample.product)
+
+
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (["guidance=a.png", "b.png", "--product", "compact-700"], "every image as CAMERA=IMG"),
+        (["guidance=a.png", "guidance_2=b.png"], "needs its type"),
+        (["guidance_9=a.png", "--product", "compact-700"], "no guidance camera 'guidance_9'"),
+        (["guidance=a.png", "guidance=b.png", "--product", "compact-700"], "given twice"),
+    ],
+)
+def test_locating_from_several_cameras_refuses_bad_input_in_one_line(argv, message, capsys):
+    from mixline.cli import main
+
+    cell = str(CONFIG_DIR / "cell_wide.yaml")
+    assert main(["--cell", cell, "locate", "--image", *argv]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and message in err[0], err
+
+
+def test_the_seam_needs_two_cameras(capsys):
+    from mixline.cli import main
+
+    assert main(["seam-eval", "--units", "1"]) == 2
+    assert "one guidance camera" in capsys.readouterr().err

@@ -6,7 +6,7 @@ import pytest
 
 from inference.topview import TopGrid, merge, plane_homography, rectify, view_offset_mm
 from mixline import se3
-from mixline.camera import Camera
+from mixline.camera import Camera, undistort_pixels
 from mixline.cell import Cell
 
 CELL = Cell.load()
@@ -88,3 +88,47 @@ def test_two_cameras_agree_on_the_belt_unless_one_is_miscalibrated():
     wrong = rectify(_camera_view(texture, grid, camera, T_b), camera, pose(253.0), grid)
     offset, _ = view_offset_mm(*views[0], *wrong, grid)
     np.testing.assert_allclose(offset, [3.0, 0.0], atol=0.4)
+
+
+def test_the_topview_command_merges_the_cameras_and_checks_them(tmp_path, capsys):
+    """Two guidance images of a textured belt plane, each drawn through its own camera
+    model: the merged view is written, and the cameras agree where they overlap."""
+    import json
+
+    from mixline.cli import main
+    from mixline.config import CONFIG_DIR
+
+    wide = Cell.load(CONFIG_DIR / "cell_wide.yaml")
+    rng = np.random.default_rng(5)
+    grid = TopGrid(np.array([[-900.0, 900.0], [-1300.0, 1300.0]]), 2.0)
+    texture = cv2.GaussianBlur(rng.uniform(0, 255, grid.shape).astype(np.float32), (0, 0), 3)
+    texture = cv2.normalize(texture, None, 0, 255, cv2.NORM_MINMAX).astype(np.uint8)
+    args = []
+    for v in wide.views:
+        # Each camera pixel's belt point (undistorted, on z = 0), looked up in the texture.
+        cam = v.camera
+        T_eth_belt = se3.compose(se3.invert(v.T_base_eth), wide.T_base_belt)
+        vv, uu = np.mgrid[0 : cam.height_px : 4, 0 : cam.width_px : 4]
+        uv = np.column_stack([uu.ravel(), vv.ravel()]).astype(float)
+        ideal = undistort_pixels(uv, cam.K, cam.dist)
+        rays = np.column_stack([ideal, np.ones(len(ideal))]) @ np.linalg.inv(cam.K).T
+        T_belt_eth = se3.invert(T_eth_belt)
+        d, o = rays @ T_belt_eth[:3, :3].T, T_belt_eth[:3, 3]
+        xy = o[:2] + (-o[2] / d[:, 2])[:, None] * d[:, :2]
+        cr = grid.pixel(xy).astype(np.float32).reshape(*uu.shape, 2)
+        small = cv2.remap(texture, cr[..., 0], cr[..., 1], cv2.INTER_LINEAR)
+        image = cv2.resize(small, (cam.width_px, cam.height_px), interpolation=cv2.INTER_LINEAR)
+        path = tmp_path / f"{v.name}.png"
+        cv2.imwrite(str(path), image)
+        args += ["--image", f"{v.name}={path}"]
+    out = tmp_path / "top.png"
+    cell = str(CONFIG_DIR / "cell_wide.yaml")
+    assert main(["--cell", cell, "topview", *args, "--out", str(out), "--mm-per-px", "4"]) == 0
+    result = json.loads(capsys.readouterr().out)
+    offset = result["offsets"]["guidance_2 vs guidance"]
+    assert offset["overlap_px"] > 1000
+    # Resized from a quarter-resolution drawing: agreed to a few mm, not to the pixel.
+    assert abs(offset["dx_mm"]) < 4 and abs(offset["dy_mm"]) < 4
+    margin = np.array([[-150.0, 150.0]])  # the command's belt around the usable area
+    assert cv2.imread(str(out)).shape[:2] == TopGrid(wide.usable_area_mm + margin, 4).shape
+    assert main(["--cell", cell, "topview", "--image", f"guidance_5={out}", "--out", str(out)]) == 2
