@@ -106,6 +106,7 @@ class MultiLocation:
     T_base_object: np.ndarray | None = None
     sigma: dict | None = None
     reprojection_error_px: float | None = None
+    outline: dict[str, int] | None = None
     targets: list[dict] = field(default_factory=list)
     timing_ms: dict[str, float] = field(default_factory=dict)
 
@@ -118,6 +119,7 @@ class MultiLocation:
             "T_base_object": None if self.T_base_object is None else self.T_base_object.tolist(),
             "sigma": self.sigma,
             "reprojection_error_px": self.reprojection_error_px,
+            "outline": self.outline,
             "targets": self.targets,
             "timing_ms": self.timing_ms,
         }
@@ -287,6 +289,7 @@ class MultiLocator:
             out.reason = f"the top plate's outline: {exc}"
             return out
         out.timing_ms["outline"] = 1000 * (time.perf_counter() - t0)
+        out.outline = dict(fit.points)
         T_belt_fit = se3.compose(se3.invert(self.cell.T_base_belt), fit.T_eth_object)
         out.reprojection_error_px = _rms(views, T_belt_fit)
         if problem := self._outline_problem(fit, views, T_belt_fit, product, sigma_px, scale):
