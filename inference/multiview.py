@@ -16,7 +16,8 @@ plate cut by the border makes a corner of its own there.
 The joint fit of the corners then starts the outline fit over every camera at once
 (inference.edges.refine_pose_views: the 6-DoF pose in the robot base against the top
 plate's outline in each image, each camera's part of it), as the one-camera pipeline
-refines its corners' pose; its tilt is checked as there.
+refines its corners' pose; its checks are those of one camera, and the fit's own
+covariance must hold the plate's turn (max_turn_sigma_deg).
 
 Frames and units: mm, rad; T_a_b is frame b in frame a (4, 4); uv in pixels.
 """
@@ -132,7 +133,8 @@ class MultiLocator:
     agree_mm: how far one corner seen by two cameras may land apart on the plate's
     plane; max_rms_px: the joint fit's largest reprojection rms (of the corners, also
     after the outline fit); border_px: corners found nearer an image's border are not
-    used (full-resolution pixels)."""
+    used (full-resolution pixels); max_turn_sigma_deg: the outline fit's largest 1-sigma
+    turn about any axis (its covariance) for a pose to be trusted."""
 
     def __init__(
         self,
@@ -142,12 +144,14 @@ class MultiLocator:
         agree_mm: float = 15.0,
         max_rms_px: float = 3.0,
         border_px: float = 24.0,
+        max_turn_sigma_deg: float = 0.15,
     ):
         from inference.locator import LocateConfig, Locator
 
         self.cell = cell
         self.config = config or LocateConfig()
         self.agree_mm, self.max_rms_px, self.border_px = agree_mm, max_rms_px, border_px
+        self.max_turn_sigma_deg = max_turn_sigma_deg
         self.locators = {
             v.name: Locator(
                 replace(cell, guidance=v.camera, T_base_eth=v.T_base_eth, extra_guidance=()),
@@ -190,12 +194,23 @@ class MultiLocator:
         return ""
 
     def _outline_problem(self, fit, views, T_belt_object, product, sigma_px, scale) -> str:
-        """Why the outline fit over the cameras is not to be trusted, or "": the
-        one-camera pipeline's checks (inference.locator): edges found both ways round,
+        """Why the outline fit over the cameras is not to be trusted, or "": its own
+        uncertainty (max_turn_sigma_deg), then the one-camera pipeline's checks
+        (inference.locator): edges found both ways round,
         fitted closely, the corners found within 3 sigma (median over every camera),
         the plate at the type's height above the belt."""
         from inference.locator import MAX_OUTLINE_SCALE_PX
 
+        # A unit across the seam, split two and two along its length, shows each camera
+        # its near end's edge from outside: the fit then holds its tilt about that length
+        # by little. On 15 units of the wide belt (seed 1) the four worst (2.1-3.9 mm,
+        # up to 1.8 deg) had a 1-sigma turn of 0.17-0.68 deg, the others 0.09 at most.
+        turn_deg = float(np.degrees(np.sqrt(np.max(np.diag(fit.cov_delta)[:3]))))
+        if turn_deg > self.max_turn_sigma_deg:
+            return (
+                f"it holds the plate's turn to {turn_deg:.2f} deg only (1 sigma; at most "
+                f"{self.max_turn_sigma_deg:g})"
+            )
         used = {name for name, n in fit.points.items() if n > 0}
         # A unit lying across the seam shows each camera its near end's edge from
         # outside (the lip, not the outline). With its long edges alone and the corners,

@@ -79,6 +79,11 @@ def test_a_unit_straddling_the_seam_is_located_from_both_cameras():
     assert loc.targets and all("T_base_robot" in t for t in loc.targets)
     with pytest.raises(ValueError, match="no guidance camera"):
         multi.locate({"guidance_7": images["guidance"]}, sample.product)
+    # A fit less sure of the plate's turn than asked is not trusted: no targets.
+    strict = MultiLocator(WIDE, multi.locators["guidance"].network, config, max_turn_sigma_deg=1e-4)
+    refused = strict.locate(images, sample.product)
+    assert not refused.located and "holds the plate's turn to" in refused.reason
+    assert refused.targets == []
 
 
 @pytest.mark.parametrize(
