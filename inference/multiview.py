@@ -13,6 +13,9 @@ by the image's border) loses it; between cameras that found as many, the unit is
 refused. A corner found near an image's border is not used: a
 plate cut by the border makes a corner of its own there.
 
+A camera that sees every corner of the plate, clear of its border, places the unit by
+the one-camera pipeline (inference.locator), as a cell with that camera alone would;
+the joint fit is for the units no camera sees whole (or that camera's pipeline refuses).
 The joint fit of the corners then starts the outline fit over every camera at once
 (inference.edges.refine_pose_views: the 6-DoF pose in the robot base against the top
 plate's outline in each image, each camera's part of it), as the one-camera pipeline
@@ -108,6 +111,9 @@ class MultiLocation:
     sigma: dict | None = None
     reprojection_error_px: float | None = None
     outline: dict[str, int] | None = None
+    #: The camera whose own pipeline placed the unit (it saw the whole plate), or None
+    #: for the joint fit over the cameras.
+    camera: str | None = None
     targets: list[dict] = field(default_factory=list)
     timing_ms: dict[str, float] = field(default_factory=dict)
 
@@ -121,6 +127,7 @@ class MultiLocation:
             "sigma": self.sigma,
             "reprojection_error_px": self.reprojection_error_px,
             "outline": self.outline,
+            "camera": self.camera,
             "targets": self.targets,
             "timing_ms": self.timing_ms,
         }
@@ -160,6 +167,23 @@ class MultiLocator:
             )
             for v in cell.views
         }
+
+    def _from_one_camera(self, out: MultiLocation, name: str, one) -> MultiLocation:
+        """The result of camera ``name``'s own pipeline (inference.locator's Location)
+        as the unit's: its pose in the base, its targets, its reason."""
+        out.located, out.reason = True, one.reason
+        out.T_base_object = se3.compose(self.locators[name].cell.T_base_eth, one.T_eth_object)
+        out.reprojection_error_px = one.reprojection_error_px
+        out.camera = name
+        pose = one.poses.get(one.pose_method)
+        if pose is not None and pose.outline is not None:
+            out.outline = dict(pose.outline.get("points", {})) or None
+        # Its targets: the chain through that camera's own T_base_eth, in the base (with
+        # their uncertainty, as one camera gives it).
+        out.targets = one.targets
+        out.timing_ms.update({k: v for k, v in one.timing_ms.items() if k != "total"})
+        out.timing_ms["total"] = one.timing_ms["total"]
+        return out
 
     def _agree(self, cams: dict, product: Product) -> str:
         """A corner found by several cameras must land on one place of the plate's
@@ -254,6 +278,13 @@ class MultiLocator:
                 if ok[k]
             ]
         out.timing_ms["network"] = 1000 * (time.perf_counter() - start)
+        # A camera that sees the whole plate (every corner, clear of its border) places
+        # the unit by the one-camera pipeline, as a cell with that camera alone would.
+        for name, (found, ok) in cams.items():
+            if ok.all():
+                one = self.locators[name].from_corners(found, product, start)
+                if one.located:
+                    return self._from_one_camera(out, name, one)
         if problem := self._agree(cams, product):
             out.reason = problem
             return out

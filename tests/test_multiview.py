@@ -63,6 +63,8 @@ def test_a_unit_straddling_the_seam_is_located_from_both_cameras():
     try:
         sample = synth.sample(6)
         rendered = synth.render_views(sample)
+        whole = synth.sample(0)  # seen whole by the first camera
+        whole_images = [im for im, _ in synth.render_views(whole)]
     finally:
         synth.close()
     visible = [c.visibility.tolist() for _, c in rendered]
@@ -72,6 +74,7 @@ def test_a_unit_straddling_the_seam_is_located_from_both_cameras():
     images = {v.name: im for v, (im, _) in zip(WIDE.views, rendered, strict=True)}
     loc = multi.locate(images, sample.product)
     assert loc.located, loc.reason
+    assert loc.camera is None  # the joint fit: no camera saw it whole
     assert {c["name"] for c in loc.corners["guidance"]} <= {"TL", "BL"}
     assert {c["name"] for c in loc.corners["guidance_2"]} <= {"TR", "BR"}
     d_mm, a_rad = se3.pose_difference(loc.T_base_object, sample.T_base_object)
@@ -79,6 +82,13 @@ def test_a_unit_straddling_the_seam_is_located_from_both_cameras():
     assert loc.targets and all("T_base_robot" in t for t in loc.targets)
     with pytest.raises(ValueError, match="no guidance camera"):
         multi.locate({"guidance_7": images["guidance"]}, sample.product)
+    # Seen whole by one camera: that camera's own pipeline places it, to the bit.
+    seen = multi.locate(dict(zip(images, whole_images, strict=True)), whole.product)
+    alone = multi.locators["guidance"].locate(whole_images[0], whole.product)
+    assert seen.located and seen.camera == "guidance" and alone.located
+    T_alone = se3.compose(WIDE.T_base_eth, alone.T_eth_object)
+    np.testing.assert_array_equal(seen.T_base_object, T_alone)
+    assert [t["T_base_robot"] for t in seen.targets] == [t["T_base_robot"] for t in alone.targets]
     # A fit less sure of the plate's turn than asked is not trusted: no targets.
     strict = MultiLocator(WIDE, multi.locators["guidance"].network, config, max_turn_sigma_deg=1e-4)
     refused = strict.locate(images, sample.product)
