@@ -14,8 +14,8 @@ refused. A corner found near an image's border is not used: a
 plate cut by the border makes a corner of its own there.
 
 A camera that sees every corner of the plate, clear of its border, places the unit by
-the one-camera pipeline (inference.locator), as a cell with that camera alone would;
-the joint fit is for the units no camera sees whole (or that camera's pipeline refuses).
+the one-camera pipeline (inference.locator), as a cell with that camera alone would, and
+its refusal stands; the joint fit is for the units no camera sees whole.
 The joint fit of the corners then starts the outline fit over every camera at once
 (inference.edges.refine_pose_views: the 6-DoF pose in the robot base against the top
 plate's outline in each image, each camera's part of it), as the one-camera pipeline
@@ -111,8 +111,8 @@ class MultiLocation:
     sigma: dict | None = None
     reprojection_error_px: float | None = None
     outline: dict[str, int] | None = None
-    #: The camera whose own pipeline placed the unit (it saw the whole plate), or None
-    #: for the joint fit over the cameras.
+    #: The camera whose own pipeline placed (or refused) the unit: it saw the whole
+    #: plate; None for the joint fit over the cameras.
     camera: str | None = None
     targets: list[dict] = field(default_factory=list)
     timing_ms: dict[str, float] = field(default_factory=dict)
@@ -170,19 +170,20 @@ class MultiLocator:
 
     def _from_one_camera(self, out: MultiLocation, name: str, one) -> MultiLocation:
         """The result of camera ``name``'s own pipeline (inference.locator's Location)
-        as the unit's: its pose in the base, its targets, its reason."""
-        out.located, out.reason = True, one.reason
+        as the unit's: located or not, its reason, its pose in the base, its targets."""
+        out.located, out.reason, out.camera = one.located, one.reason, name
+        out.timing_ms.update({k: v for k, v in one.timing_ms.items() if k != "total"})
+        out.timing_ms["total"] = one.timing_ms["total"]
+        if not one.located:
+            return out
         out.T_base_object = se3.compose(self.locators[name].cell.T_base_eth, one.T_eth_object)
         out.reprojection_error_px = one.reprojection_error_px
-        out.camera = name
         pose = one.poses.get(one.pose_method)
         if pose is not None and pose.outline is not None:
             out.outline = dict(pose.outline.get("points", {})) or None
         # Its targets: the chain through that camera's own T_base_eth, in the base (with
         # their uncertainty, as one camera gives it).
         out.targets = one.targets
-        out.timing_ms.update({k: v for k, v in one.timing_ms.items() if k != "total"})
-        out.timing_ms["total"] = one.timing_ms["total"]
         return out
 
     def _agree(self, cams: dict, product: Product) -> str:
@@ -279,12 +280,13 @@ class MultiLocator:
             ]
         out.timing_ms["network"] = 1000 * (time.perf_counter() - start)
         # A camera that sees the whole plate (every corner, clear of its border) places
-        # the unit by the one-camera pipeline, as a cell with that camera alone would.
+        # the unit by the one-camera pipeline, as a cell with that camera alone would;
+        # its refusal stands (on the wide belt's seed 2 the joint fit placed a unit its
+        # camera had refused as not seated flat 6.8 mm off).
         for name, (found, ok) in cams.items():
             if ok.all():
                 one = self.locators[name].from_corners(found, product, start)
-                if one.located:
-                    return self._from_one_camera(out, name, one)
+                return self._from_one_camera(out, name, one)
         if problem := self._agree(cams, product):
             out.reason = problem
             return out
