@@ -458,19 +458,22 @@ class Synthesizer:
 
     def render(self, sample: Sample) -> tuple[np.ndarray, Corners | None]:
         """The camera image (H, W) uint8 grey and the unit's corner labels (or None)."""
-        view = self.renderer.render(
-            sample.scene,
-            self.camera,
-            sample.T_base_eth,
-            shadows=sample.shadows,
-            supersample=self.config.camera.supersample,
-        )
+        return self._shot(sample, self.camera, sample.T_base_eth, sample.rng)
+
+    def _shot(
+        self, sample: Sample, camera: Camera, T_base_cam: np.ndarray, rng: np.random.Generator
+    ) -> tuple[np.ndarray, Corners | None]:
+        """The sample from a guidance camera at T_base_cam (4, 4, mm), through the sensor
+        with noise from ``rng``: (image (H, W) uint8 grey, the unit's corner labels or
+        None)."""
+        view = self.view(sample, camera, T_base_cam)
         # pyrender's colour is gamma-encoded (1 / 2.2), as a camera with gamma on gives;
         # the sensor's own gamma varies around it.
-        image = expose(to_grey(view.colour), sample.sensor, sample.rng)
+        image = expose(to_grey(view.colour), sample.sensor, rng)
         corners = None
         if sample.product is not None:
-            corners = corner_labels(self.camera, sample.T_eth_object, sample.product, view.depth_mm)
+            T_cam_object = se3.compose(se3.invert(T_base_cam), sample.T_base_object)
+            corners = corner_labels(camera, T_cam_object, sample.product, view.depth_mm)
         return image, corners
 
     def render_exposures(
@@ -480,14 +483,7 @@ class Synthesizer:
         exposure (SensorParams.motion_px): one rendering, each exposure with the same
         noise (a copy of the sample's random state), so that the images differ only by
         the motion. The sample's own random state is not used."""
-        view = self.renderer.render(
-            sample.scene,
-            self.camera,
-            sample.T_base_eth,
-            shadows=sample.shadows,
-            supersample=self.config.camera.supersample,
-        )
-        grey = to_grey(view.colour)
+        grey = to_grey(self.view(sample, self.camera, sample.T_base_eth).colour)
         return [
             expose(grey, replace(sample.sensor, motion_px=tuple(m)), copy.deepcopy(sample.rng))
             for m in motions_px
@@ -499,25 +495,13 @@ class Synthesizer:
         the first render()'s. Each further camera is at its nominal pose moved by the
         sample's calibration-sized error (the first camera's, in the camera frame), and
         has its own sensor noise."""
-        out = [self.render(replace(sample, rng=copy.deepcopy(sample.rng)))]
+        out = [self._shot(sample, self.camera, sample.T_base_eth, copy.deepcopy(sample.rng))]
         error = se3.compose(se3.invert(self.cell.T_base_eth), sample.T_base_eth)
         for k, view in enumerate(self.cell.views[1:], start=1):
             camera = scaled_camera(view.camera, self.config.camera.scale)
             T_base_cam = se3.compose(view.T_base_eth, error)
-            rendered = self.renderer.render(
-                sample.scene,
-                camera,
-                T_base_cam,
-                shadows=sample.shadows,
-                supersample=self.config.camera.supersample,
-            )
             rng = np.random.default_rng([self.seed, 13, sample.index, k])
-            image = expose(to_grey(rendered.colour), sample.sensor, rng)
-            corners = None
-            if sample.product is not None:
-                T_cam_object = se3.compose(se3.invert(T_base_cam), sample.T_base_object)
-                corners = corner_labels(camera, T_cam_object, sample.product, rendered.depth_mm)
-            out.append((image, corners))
+            out.append(self._shot(sample, camera, T_base_cam, rng))
         return out
 
     def view(self, sample: Sample, camera: Camera, T_base_cam: np.ndarray) -> View:

@@ -219,6 +219,42 @@ def quad_problem(uv_px: np.ndarray) -> str:
     return ""
 
 
+def outline_fit_problem(
+    fit: EdgeFit,
+    corner_off_px: float,
+    T_belt_object: np.ndarray,
+    product: Product,
+    working_scale: float,
+    sigma_px: float,
+    height_tolerance_mm: float,
+) -> str:
+    """Why an outline fit is not to be trusted, or "": it must hold edges both ways
+    round (parallel edges alone leave it sliding), fit them closely, agree with the
+    corners found (corner_off_px, their median distance, within 3 sigma), and put the
+    plate (T_belt_object (4, 4) mm, the fit's pose on the belt) at the type's height
+    above the belt (a fit on the lip or a neighbour's edge does not). working_scale: the
+    network's resolution over the image's."""
+    used = {name for name, n in fit.points.items() if n > 0}
+    if not (used & {"back", "front"} and used & {"left", "right"}):
+        return f"only the {' and '.join(sorted(used))} edge(s) found"
+    limit_px = MAX_OUTLINE_SCALE_PX / working_scale
+    if fit.scale_px > limit_px:
+        return f"the edges scatter {fit.scale_px:.2f} px about it (limit {limit_px:.2f})"
+    if corner_off_px > 3 * sigma_px:
+        return (
+            f"it puts the corners {corner_off_px:.1f} px from those found "
+            f"(limit {3 * sigma_px:.1f})"
+        )
+    centre = [[product.width_mm / 2, product.depth_mm / 2, 0.0]]
+    height = float(se3.transform_points(T_belt_object, centre)[0, 2])
+    if abs(height - product.height_mm) > height_tolerance_mm:
+        return (
+            f"it puts the plate {height:.0f} mm above the belt, "
+            f"{product.name} is {product.height_mm:g} mm high"
+        )
+    return ""
+
+
 class Locator:
     """The locate pipeline for one cell (module docstring).
 
@@ -432,31 +468,15 @@ class Locator:
     def _outline_problem(
         self, fit: EdgeFit, loc: Location, found: Found, product: Product, seen, sigma_px
     ) -> str:
-        """Why an outline fit is not to be trusted, or "": it must hold edges both ways
-        round (parallel edges alone leave it sliding), fit them closely, agree with the
-        corners found (median distance within 3 sigma), and put the plate at the type's
-        height above the belt (a fit on the lip or a neighbour's edge does not)."""
-        used = {name for name, n in fit.points.items() if n > 0}
-        if not (used & {"back", "front"} and used & {"left", "right"}):
-            return f"only the {' and '.join(sorted(used))} edge(s) found"
-        limit_px = MAX_OUTLINE_SCALE_PX / found.r
-        if fit.scale_px > limit_px:
-            return f"the edges scatter {fit.scale_px:.2f} px about it (limit {limit_px:.2f})"
+        """Why an outline fit is not to be trusted, or "" (outline_fit_problem)."""
         corners = found.camera.project(
             se3.transform_points(fit.T_eth_object, product.top_plate_corners_mm)
         )
         off = float(np.median(np.linalg.norm(corners[seen] - loc.uv_px[seen], axis=1)))
-        if off > 3 * sigma_px:
-            return f"it puts the corners {off:.1f} px from those found (limit {3 * sigma_px:.1f})"
-        centre = [[product.width_mm / 2, product.depth_mm / 2, 0.0]]
         T_belt_object = se3.compose(se3.invert(self.T_eth_belt), fit.T_eth_object)
-        height = float(se3.transform_points(T_belt_object, centre)[0, 2])
-        if abs(height - product.height_mm) > self.config.height_tolerance_mm:
-            return (
-                f"it puts the plate {height:.0f} mm above the belt, "
-                f"{product.name} is {product.height_mm:g} mm high"
-            )
-        return ""
+        return outline_fit_problem(
+            fit, off, T_belt_object, product, found.r, sigma_px, self.config.height_tolerance_mm
+        )
 
     def _targets(self, loc: Location, product: Product) -> None:
         cell = self.cell

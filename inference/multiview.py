@@ -4,7 +4,7 @@ any camera found, by a joint fit, not an average of poses.
 The unit stands on the belt and its type gives its height, so its pose is three
 numbers in the belt frame: x, y (mm) and yaw (rad) of its object frame's origin on
 the plane of its top plate. Each camera's corners (undistorted through its own
-calibration) constrain the same three: ``plane_pose_views`` minimises their
+calibration) constrain the same three: ``inference.pose.plane_pose_views`` minimises their
 reprojection errors in all cameras at once, so a unit straddling two fields of view,
 two corners in each, is located like a unit seen whole. A corner found by two cameras
 must land on one place of the plate's plane in both: where it does not, one of them
@@ -34,7 +34,14 @@ import numpy as np
 
 from inference.decode import THRESHOLD
 from inference.edges import EdgeView, refine_pose_views
-from inference.pose import PoseError, fit_rigid_2d, jacobian, project, rays_on_plane, tilt_rad
+from inference.pose import (
+    CornerView,
+    PoseError,
+    plane_pose_views,
+    project,
+    rays_on_plane,
+    tilt_rad,
+)
 from mixline import se3
 from mixline.camera import undistort_pixels
 from mixline.cell import Cell, product_targets
@@ -44,59 +51,6 @@ CORNER_NAMES = ("TL", "TR", "BR", "BL")
 #: The corners' joint fit flat on the belt may miss them by this many times max_rms_px:
 #: it cannot tilt, the outline fit after it can.
 PLANE_RMS_FACTOR = 3.0
-
-
-@dataclass(frozen=True)
-class View:
-    """One camera's corners of a unit: xyz_object_mm (N, 3) the corners' places on the
-    product, uv_px (N, 2) where they were found (undistorted pixels), K (3, 3),
-    T_eth_belt (4, 4) the belt in this camera (its calibration)."""
-
-    xyz_object_mm: np.ndarray
-    uv_px: np.ndarray
-    K: np.ndarray
-    T_eth_belt: np.ndarray
-
-
-def T_belt_object(p: np.ndarray, height_mm: float) -> np.ndarray:
-    """(4, 4) the object frame on the belt for p = (x mm, y mm, yaw rad), its origin on
-    the plane z = height_mm (the top plate's)."""
-    return se3.make_T(se3.Rz(float(p[2])), [float(p[0]), float(p[1]), float(height_mm)])
-
-
-def plane_pose_views(
-    views: list[View], height_mm: float, sigma_px: float, iterations: int = 10
-) -> tuple[np.ndarray, np.ndarray, float]:
-    """The joint fit (module docstring) over every view's corners, at least two in
-    all: (T_belt_object (4, 4) mm, the 1-sigma covariance (3, 3) of (x mm, y mm, yaw
-    rad) for corners sigma_px off, the reprojection error's rms over all corners, px).
-    PoseError when there are too few corners or a ray misses the plane."""
-    views = [v for v in views if len(v.uv_px)]
-    n = sum(len(v.uv_px) for v in views)
-    if n < 2:
-        raise PoseError(f"the joint fit needs at least 2 corners, got {n}")
-    # Start: each corner's ray on the plane, and the product's corners fitted to them.
-    on_plane = np.concatenate([rays_on_plane(v.uv_px, v.K, v.T_eth_belt, height_mm) for v in views])
-    on_product = np.concatenate([v.xyz_object_mm[:, :2] for v in views])
-    yaw, t = fit_rigid_2d(on_product, on_plane)
-    p = np.array([t[0], t[1], yaw])
-
-    def residual(q):
-        T = T_belt_object(q, height_mm)
-        return np.concatenate(
-            [(project(v.T_eth_belt @ T, v.xyz_object_mm, v.K) - v.uv_px).ravel() for v in views]
-        )
-
-    steps = np.array([1e-3, 1e-3, 1e-6])
-    for _ in range(iterations):  # Gauss-Newton on the reprojection error
-        J = jacobian(residual, p, steps)
-        step = np.linalg.lstsq(J, -residual(p), rcond=None)[0]
-        p = p + step
-        if np.all(np.abs(step) < [1e-7, 1e-7, 1e-10]):
-            break
-    J = jacobian(residual, p, steps)
-    rms = float(np.sqrt(np.mean(residual(p).reshape(-1, 2) ** 2) * 2))
-    return T_belt_object(p, height_mm), sigma_px**2 * np.linalg.pinv(J.T @ J), rms
 
 
 @dataclass
@@ -193,12 +147,11 @@ class MultiLocator:
         (cams' used flags changed in place); between cameras that found as many the
         unit is refused: the reason, or ""."""
         places = {}
-        for name, (found, ok) in cams.items():
+        for name, (found, ok, ideal) in cams.items():
             if not ok.any():
                 continue
-            locator = self.locators[name]
-            ideal = undistort_pixels(found.uv_px[ok], found.camera.K, found.camera.dist)
-            xy = rays_on_plane(ideal, found.camera.K, locator.T_eth_belt, product.height_mm)
+            T_eth_belt = self.locators[name].T_eth_belt
+            xy = rays_on_plane(ideal[ok], found.camera.K, T_eth_belt, product.height_mm)
             for k, p in zip(np.flatnonzero(ok), xy, strict=True):
                 places.setdefault(int(k), []).append((name, p))
         for k, at in places.items():
@@ -224,7 +177,7 @@ class MultiLocator:
         (inference.locator): edges found both ways round,
         fitted closely, the corners found within 3 sigma (median over every camera),
         the plate at the type's height above the belt."""
-        from inference.locator import MAX_OUTLINE_SCALE_PX
+        from inference.locator import outline_fit_problem
 
         # A unit across the seam, split two and two along its length, shows each camera
         # its near end's edge from outside: the fit then holds its tilt about that length
@@ -236,27 +189,13 @@ class MultiLocator:
                 f"it holds the plate's turn to {turn_deg:.2f} deg only (1 sigma; at most "
                 f"{self.max_turn_sigma_deg:g})"
             )
-        used = {name for name, n in fit.points.items() if n > 0}
         # A unit lying across the seam shows each camera its near end's edge from
         # outside (the lip, not the outline). With its long edges alone and the corners,
         # the fit tilted such units by tenths of a degree (2.3 mm off at 0.6 deg on
         # one): refused, as one camera refuses.
-        if not (used & {"back", "front"} and used & {"left", "right"}):
-            return f"only the {' and '.join(sorted(used))} edge(s) found"
-        limit_px = MAX_OUTLINE_SCALE_PX / scale
-        if fit.scale_px > limit_px:
-            return f"the edges scatter {fit.scale_px:.2f} px about it (limit {limit_px:.2f})"
         off = float(np.median(_off_px(views, T_belt_object)))
-        if off > 3 * sigma_px:
-            return f"it puts the corners {off:.1f} px from those found (limit {3 * sigma_px:.1f})"
-        centre = [[product.width_mm / 2, product.depth_mm / 2, 0.0]]
-        height = float(se3.transform_points(T_belt_object, centre)[0, 2])
-        if abs(height - product.height_mm) > self.config.height_tolerance_mm:
-            return (
-                f"it puts the plate {height:.0f} mm above the belt, "
-                f"{product.name} is {product.height_mm:g} mm high"
-            )
-        return ""
+        tolerance = self.config.height_tolerance_mm
+        return outline_fit_problem(fit, off, T_belt_object, product, scale, sigma_px, tolerance)
 
     def locate(self, images: dict[str, np.ndarray], product: Product) -> MultiLocation:
         """The unit of type ``product`` in one image per camera (by name; a camera may
@@ -266,13 +205,15 @@ class MultiLocator:
         if unknown:
             raise ValueError(f"no guidance camera {unknown}; the cell has {list(self.locators)}")
         out = MultiLocation(False, "", product.name)
-        cams, scale = {}, 1.0  # per camera: its Found, the corners used (4,) bool
+        # Per camera: its Found, the corners used (4,) bool, the corners undistorted.
+        cams, scale = {}, 1.0
         for name, image in images.items():
             found = self.locators[name].corners(image)
             scale = found.r  # working / full resolution (the same for every camera)
             margin = self.border_px * found.grey.shape[1] / found.camera.width_px
             ok = (found.score > THRESHOLD) & found.camera.in_image(found.uv_px, margin)
-            cams[name] = (found, ok)
+            ideal = undistort_pixels(found.uv_px, found.camera.K, found.camera.dist)
+            cams[name] = (found, ok, ideal)
             out.corners[name] = [
                 {"name": n, "uv_px": found.uv_px[k].tolist(), "score": float(found.score[k])}
                 for k, n in enumerate(CORNER_NAMES)
@@ -283,7 +224,7 @@ class MultiLocator:
         # the unit by the one-camera pipeline, as a cell with that camera alone would;
         # its refusal stands (on the wide belt's seed 2 the joint fit placed a unit its
         # camera had refused as not seated flat 6.8 mm off).
-        for name, (found, ok) in cams.items():
+        for name, (found, ok, _) in cams.items():
             if ok.all():
                 one = self.locators[name].from_corners(found, product, start)
                 return self._from_one_camera(out, name, one)
@@ -291,7 +232,7 @@ class MultiLocator:
             out.reason = problem
             return out
         views, outline, seen = [], [], set()
-        for name, (found, ok) in cams.items():
+        for name, (found, ok, ideal) in cams.items():
             locator = self.locators[name]
             T_cam_base = se3.invert(locator.cell.T_base_eth)
             prior = np.where(ok[:, None], found.uv_px, np.nan)
@@ -299,9 +240,8 @@ class MultiLocator:
                 EdgeView(found.grey, found.camera.K, found.camera.dist, T_cam_base, prior)
             )
             if ok.any():
-                ideal = undistort_pixels(found.uv_px[ok], found.camera.K, found.camera.dist)
                 corners = product.top_plate_corners_mm[ok]
-                views.append(View(corners, ideal, found.camera.K, locator.T_eth_belt))
+                views.append(CornerView(corners, ideal[ok], found.camera.K, locator.T_eth_belt))
                 seen.update(int(k) for k in np.flatnonzero(ok))
         missing = [CORNER_NAMES[k] for k in range(4) if k not in seen]
         if not seen:
@@ -381,7 +321,6 @@ def seam_accuracy(
     from data_synth.config import SynthSetup
     from data_synth.scene import Synthesizer
     from inference.accuracy import _stats
-    from inference.locator import Locator
     from mixline.progress import Progress
 
     overrides = (
@@ -393,14 +332,7 @@ def seam_accuracy(
     )
     synth = Synthesizer(SynthSetup(overrides=overrides), seed)
     multi = MultiLocator(cell, network, config)
-    single = {
-        v.name: Locator(
-            replace(cell, guidance=v.camera, T_base_eth=v.T_base_eth, extra_guidance=()),
-            network,
-            config,
-        )
-        for v in cell.views
-    }
+    single = multi.locators  # each camera's own pipeline
     names = [v.name for v in cell.views]
     rows: dict[str, list] = {"whole": [], "straddling": [], "other": [], "whole_one_camera": []}
     seen_by = Counter()
@@ -459,7 +391,7 @@ def seam_accuracy(
     }
 
 
-def _off_px(views: list[View], T_belt_object: np.ndarray) -> np.ndarray:
+def _off_px(views: list[CornerView], T_belt_object: np.ndarray) -> np.ndarray:
     """(N,) each corner's distance (px) from where T_belt_object (4, 4) puts it."""
     return np.concatenate(
         [
@@ -471,7 +403,7 @@ def _off_px(views: list[View], T_belt_object: np.ndarray) -> np.ndarray:
     )
 
 
-def _rms(views: list[View], T_belt_object: np.ndarray) -> float:
+def _rms(views: list[CornerView], T_belt_object: np.ndarray) -> float:
     """The corners' reprojection rms (px) over every view at T_belt_object (4, 4)."""
     return float(np.sqrt(np.mean(_off_px(views, T_belt_object) ** 2)))
 

@@ -148,10 +148,74 @@ def pnp(
     )
 
 
+def T_belt_object(p: np.ndarray, height_mm: float) -> np.ndarray:
+    """(4, 4) the object frame on the belt for p = (x mm, y mm, yaw rad), its origin on
+    the plane z = height_mm (the top plate's)."""
+    return se3.make_T(se3.Rz(float(p[2])), [float(p[0]), float(p[1]), float(height_mm)])
+
+
 def _plane_pose(T_eth_belt: np.ndarray, height_mm: float, p: np.ndarray) -> np.ndarray:
     """T_eth_object for belt-frame parameters p = (x mm, y mm, yaw rad) of the object
     origin on the plane z = height_mm."""
-    return T_eth_belt @ se3.make_T(se3.Rz(p[2]), [p[0], p[1], height_mm])
+    return T_eth_belt @ T_belt_object(p, height_mm)
+
+
+@dataclass(frozen=True)
+class CornerView:
+    """One camera's corners of a unit: xyz_object_mm (N, 3) the corners' places on the
+    product, uv_px (N, 2) where they were found (undistorted pixels), K (3, 3),
+    T_eth_belt (4, 4) the belt in this camera (its calibration)."""
+
+    xyz_object_mm: np.ndarray
+    uv_px: np.ndarray
+    K: np.ndarray
+    T_eth_belt: np.ndarray
+
+
+#: Finite-difference steps of (x mm, y mm, yaw rad) for the plane pose's Jacobians.
+PLANE_STEPS = np.array([1e-3, 1e-3, 1e-6])
+
+
+def _plane_fit(views: list[CornerView], height_mm: float, iterations: int):
+    """Gauss-Newton on the corners' reprojection errors in every view for the belt-frame
+    parameters p = (x mm, y mm, yaw rad) (T_belt_object), started from each corner's ray
+    on the plane: (p (3,), the residual function of p)."""
+    on_plane = np.concatenate([rays_on_plane(v.uv_px, v.K, v.T_eth_belt, height_mm) for v in views])
+    on_product = np.concatenate([v.xyz_object_mm[:, :2] for v in views])
+    yaw, t = fit_rigid_2d(on_product, on_plane)
+    p = np.array([t[0], t[1], yaw])
+
+    def residual(q):
+        T = T_belt_object(q, height_mm)
+        return np.concatenate(
+            [(project(v.T_eth_belt @ T, v.xyz_object_mm, v.K) - v.uv_px).ravel() for v in views]
+        )
+
+    for _ in range(iterations):
+        J = jacobian(residual, p, PLANE_STEPS)
+        step = np.linalg.lstsq(J, -residual(p), rcond=None)[0]
+        p = p + step
+        if np.all(np.abs(step) < [1e-7, 1e-7, 1e-10]):
+            break
+    return p, residual
+
+
+def plane_pose_views(
+    views: list[CornerView], height_mm: float, sigma_px: float, iterations: int = 10
+) -> tuple[np.ndarray, np.ndarray, float]:
+    """The plane-constrained pose from several cameras' corners at once (a unit under
+    several guidance cameras, inference.multiview), at least two corners in all:
+    (T_belt_object (4, 4) mm, the 1-sigma covariance (3, 3) of (x mm, y mm, yaw rad) for
+    corners sigma_px off, the reprojection error's rms over all corners, px). PoseError
+    when there are too few corners or a ray misses the plane."""
+    views = [v for v in views if len(v.uv_px)]
+    n = sum(len(v.uv_px) for v in views)
+    if n < 2:
+        raise PoseError(f"the joint fit needs at least 2 corners, got {n}")
+    p, residual = _plane_fit(views, height_mm, iterations)
+    J = jacobian(residual, p, PLANE_STEPS)
+    rms = float(np.sqrt(np.mean(residual(p).reshape(-1, 2) ** 2) * 2))
+    return T_belt_object(p, height_mm), sigma_px**2 * np.linalg.pinv(J.T @ J), rms
 
 
 def rays_on_plane(
@@ -201,22 +265,9 @@ def plane_pose(
     img = np.asarray(uv_px, np.float64).reshape(-1, 2)
     if len(obj) < 2 or len(obj) != len(img):
         raise PoseError(f"the plane-constrained pose needs at least 2 corners, got {len(img)}")
-    xy = rays_on_plane(img, K, T_eth_belt, height_mm)
-    yaw, t = fit_rigid_2d(obj[:, :2], xy)
-    p = np.array([t[0], t[1], yaw])
-
-    def residual(q):
-        return (project(_plane_pose(T_eth_belt, height_mm, q), obj, K) - img).ravel()
-
-    steps = np.array([1e-3, 1e-3, 1e-6])
-    for _ in range(iterations):  # Gauss-Newton on the reprojection error
-        J = jacobian(residual, p, steps)
-        step = np.linalg.lstsq(J, -residual(p), rcond=None)[0]
-        p = p + step
-        if np.all(np.abs(step) < [1e-7, 1e-7, 1e-10]):
-            break
+    p, residual = _plane_fit([CornerView(obj, img, K, T_eth_belt)], height_mm, iterations)
     T = _plane_pose(T_eth_belt, height_mm, p)
-    J = jacobian(residual, p, steps)
+    J = jacobian(residual, p, PLANE_STEPS)
     cov_p = sigma_px**2 * np.linalg.pinv(J.T @ J)
 
     def local(q):  # the 6-DoF local perturbation that takes T to the pose at q
@@ -224,7 +275,7 @@ def plane_pose(
         rot = se3.axis_angle_from_R(Tq[:3, :3] @ T[:3, :3].T)
         return np.concatenate([rot, Tq[:3, 3] - T[:3, 3]])
 
-    L = jacobian(local, p, steps)
+    L = jacobian(local, p, PLANE_STEPS)
     return PoseEstimate(
         "plane", T, reprojection_rms(T, obj, img, K), tuple(corners), L @ cov_p @ L.T
     )

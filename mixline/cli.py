@@ -780,6 +780,23 @@ def cmd_locate(args: argparse.Namespace, cell: Cell, catalogue: Catalogue) -> li
     return results
 
 
+def _camera_paths(items: list[str], cell: Cell, default: str | None = None) -> dict[str, Path]:
+    """--image's CAMERA=IMG items by guidance camera name (IMG alone: camera ``default``);
+    UsageError for a camera the cell has not, or one given twice."""
+    names = [v.name for v in cell.views]
+    paths: dict[str, Path] = {}
+    for item in items:
+        name, sep, path = item.partition("=")
+        if not sep and default:
+            name, path = default, item
+        if name not in names:
+            raise UsageError(f"--image {item}: no guidance camera {name!r}; the cell has {names}")
+        if name in paths:
+            raise UsageError(f"--image: camera {name!r} given twice")
+        paths[name] = Path(path)
+    return paths
+
+
 def _locate_views(args, cell: Cell, config, model, products, named: list[str]) -> dict:
     """One unit from several guidance cameras' images, --image CAMERA=IMG each
     (inference.multiview): the joint fit's result."""
@@ -795,15 +812,7 @@ def _locate_views(args, cell: Cell, config, model, products, named: list[str]) -
         )
     if args.overlay:
         raise UsageError("--overlay draws one camera's image; leave it out with CAMERA=IMG")
-    views = [v.name for v in cell.views]
-    paths = {}
-    for item in named:
-        name, _, path = item.partition("=")
-        if name not in views:
-            raise UsageError(f"--image {item}: no guidance camera {name!r}; the cell has {views}")
-        if name in paths:
-            raise UsageError(f"--image: camera {name!r} given twice")
-        paths[name] = Path(path)
+    paths = _camera_paths(named, cell)
     images = {name: read_image(path) for name, path in paths.items()}
     multi = MultiLocator(cell, load_runner(model, threads=config.threads), config)
     try:
@@ -886,22 +895,14 @@ def cmd_topview(args: argparse.Namespace, cell: Cell, catalogue: Catalogue) -> d
     margin = 150.0  # the belt around the usable area
     grid = TopGrid(cell.usable_area_mm + np.array([[-margin, margin]]), args.mm_per_px)
     warped = {}
-    for item in args.image:
-        name, _, path = item.rpartition("=")
-        name = name or "guidance"
-        if name not in views:
-            raise UsageError(
-                f"--image {item}: no guidance camera {name!r}; the cell has {list(views)}"
-            )
-        if name in warped:
-            raise UsageError(f"--image: camera {name!r} given twice")
+    for name, path in _camera_paths(args.image, cell, default="guidance").items():
         v = views[name]
-        image = read_image(Path(path), grey=True)
+        image = read_image(path, grey=True)
         T_eth_belt = se3.compose(se3.invert(v.T_base_eth), cell.T_base_belt)
         try:
             warped[name] = rectify(image, v.camera, T_eth_belt, grid, height)
         except ValueError as exc:
-            raise UsageError(f"--image {item}: {exc}") from None
+            raise UsageError(f"--image {name}={path}: {exc}") from None
     top = cv2.cvtColor(merge(list(warped.values())), cv2.COLOR_GRAY2BGR)
     # A 100 mm grid, the belt frame's axes brighter, the usable area outlined.
     for x in np.arange(np.ceil(grid.area_mm[0, 0] / 100) * 100, grid.area_mm[0, 1], 100):

@@ -966,11 +966,11 @@ def _belt_summary(records: list[dict]) -> dict | None:
     (``tracked``) and on the stopped belt (``stationary``), over the units where both
     reached it; had the arm not followed the belt (``untracked``); the belt's travel by
     the arm's arrival; the ratio tracked / stationary of the mean error per axis."""
+    if not any("stationary" in r for r in records):
+        return None
     both = [
         r for r in records if "stationary" in r and _as_errors(r) and _as_errors(r["stationary"])
     ]
-    if not any("stationary" in r for r in records):
-        return None
     tracked = summary([_as_errors(r) for r in both])
     still = summary([_as_errors(r["stationary"]) for r in both])
     travel = np.array([r["travel_mm"] for r in both] or [np.nan])

@@ -3,8 +3,7 @@
 import numpy as np
 import pytest
 
-from inference.multiview import View, plane_pose_views
-from inference.pose import PoseError
+from inference.pose import CornerView, PoseError, plane_pose_views
 from mixline import se3
 from mixline.cell import Cell
 from mixline.config import CONFIG_DIR, load_catalogue
@@ -18,7 +17,7 @@ def _view(camera_view, T_belt_object, corners):
     T_eth_belt = se3.compose(se3.invert(camera_view.T_base_eth), WIDE.T_base_belt)
     xyz = PRODUCT.top_plate_corners_mm[list(corners)]
     p = se3.transform_points(T_eth_belt @ T_belt_object, xyz) @ camera_view.camera.K.T
-    return View(xyz, p[:, :2] / p[:, 2:], camera_view.camera.K, T_eth_belt)
+    return CornerView(xyz, p[:, :2] / p[:, 2:], camera_view.camera.K, T_eth_belt)
 
 
 def test_the_wide_cell_has_two_guidance_cameras_across_the_belt():
