@@ -1,11 +1,30 @@
 # A wide belt (2.2 m of usable width, twice configs/cell.yaml's) under two guidance
-# cameras side by side across it, 1.1 m apart: `guidance` over the half of the belt
-# nearer the robot (belt y > 0), `guidance_2` over the far half (extra_guidance,
-# below). Each is the cell's guidance camera moved 550 mm along the belt's y; at the
-# top plate of the tallest type each sees 1.1 m across, so their fields meet above the
-# belt's middle line (the seam) and overlap below it. Everything else is the cell's
-# (see configs/cell.yaml for the why of each value). The targets are not all in the
-# arm's reach on the far half: this cell is for locating units across the seam.
+# cameras side by side across it: `guidance` over the half of the belt nearer the robot
+# (belt y > 0), `guidance_2` over the far half (extra_guidance, below). Their fields
+# overlap by about a unit's length, so that every unit on the belt, however it
+# lies, is seen whole by one camera at least, and a unit across the belt's middle line
+# (the seam) by a camera that sees its top plate's edges from above the plate.
+#
+# Why this layout. With two of the cell's cameras 1.1 m apart, their fields merely meet
+# at the seam: a unit across it is seen two corners by each camera, and each camera
+# sees its end of the plate from outside (the lip and the body, not the outline). The
+# outline then holds the plate's turn about its length by the corners alone, and on
+# 120 rendered units 47 % of such units were refused or off by 2-4 mm and 0.6-0.8 deg
+# (README, "Several guidance cameras"). So the fields must overlap by the longest
+# footprint on the belt, the diagonal of the largest type's top plate, 1034 mm:
+# - each camera is turned 90 deg about its axis, its long side (39.2 deg either side)
+#   across the belt, and hangs 1750 mm above it: at the tallest type's top plate
+#   (1050 mm away) it sees 1.71 m across and 1.28 m along the belt (as a pinhole:
+#   the lens's barrel distortion shows a little more);
+# - the cameras are 700 mm apart, 350 mm either side of the belt's middle line, so
+#   their fields overlap by 1.0 m at the tallest type's top plate, 1.3 m at the lowest;
+# - along the belt the usable area is 1.2 m (1.3 m in configs/cell.yaml).
+# On 4,000 footprints drawn over the usable area (every type, any yaw), all four top
+# plate corners lay at least 24 px inside one camera's image for every one, inside
+# both for 35 %. The pixel is 7 % coarser than configs/cell.yaml's camera's at 1638 mm.
+# Everything else is the cell's (see configs/cell.yaml for the why of each value). The
+# targets are not all in the arm's reach on the far half: this cell is for locating
+# units across the seam.
 cameras:
   # Guidance (eye-to-hand, "eth") camera, fixed above the belt, looking down.
   # Why this lens: the camera hangs 1638 mm above the belt, so the top plate of the
@@ -44,11 +63,14 @@ cameras:
 # y columns are 92.3 deg apart, and the nearest rotation turns each axis by 1.6 deg
 # (the camera then looks 0.02 deg off vertical instead of 1.6 deg). T_robot_eih moves
 # by 0.2 deg.
+# The first guidance camera: 350 mm towards the robot from the belt's middle line,
+# 1750 mm above the belt, its image's x along the belt's y (across), its y along the
+# belt's travel.
 T_base_eth:
   matrix:
-    - [-0.000196, 1.000000, 0.000196, 186.631000]
-    - [1.000000, 0.000196, -0.000246, -87.127000]
-    - [-0.000246, 0.000196, -1.000000, 1637.661000]
+    - [-1.0, 0.0, 0.0, 360.0]
+    - [0.0, 1.0, 0.0, -87.127]
+    - [0.0, 0.0, -1.0, 1750.0]
     - [0.0, 0.0, 0.0, 1.0]
 T_robot_eih:
   matrix:
@@ -83,15 +105,15 @@ robot:
   home_deg: [0, 0, 0, 0, 60, 0]
 
 conveyor:
-  # Belt frame: origin on the belt surface below the guidance camera's view centre,
-  # x along travel (the base's +y), z up. The belt surface is the base's z = 0 plane:
-  # the robot stands on a pedestal at belt height, so the paper's unit (530 mm) has
-  # its top plate 1.1 m below the camera.
+  # Belt frame: origin on the belt surface, on its middle line (the seam) between the
+  # guidance cameras, 23 mm upstream of their view centres; x along travel (the base's
+  # +y), z up. The belt surface is the base's z = 0 plane: the robot stands on a
+  # pedestal at belt height.
   T_base_belt: {xyz_mm: [710.0, -110.0, 0.0], rpy_deg: [90, 0, 0]}
   # Where a unit's whole footprint stays while it is inspected (between the guide
   # rails across, between the stop and the entry light screen along the belt).
   usable_area:
-    x_mm: [-650, 650]
+    x_mm: [-600, 600]
     y_mm: [-1100, 1100]
   speed_mm_s: 0     # the paper's line stops the unit for inspection
 
@@ -112,7 +134,7 @@ extra_guidance:
       dist: [-0.115, 0.062, 0.0004, -0.0003, -0.012]   # k1, k2, p1, p2, k3
     T_base_eth:
       matrix:
-        - [-0.000196, 1.000000, 0.000196, 1286.631000]
-        - [1.000000, 0.000196, -0.000246, -87.127000]
-        - [-0.000246, 0.000196, -1.000000, 1637.661000]
+        - [-1.0, 0.0, 0.0, 1060.0]
+        - [0.0, 1.0, 0.0, -87.127]
+        - [0.0, 0.0, -1.0, 1750.0]
         - [0.0, 0.0, 0.0, 1.0]

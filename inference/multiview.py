@@ -199,8 +199,14 @@ class MultiLocator:
 
     def locate(self, images: dict[str, np.ndarray], product: Product) -> MultiLocation:
         """The unit of type ``product`` in one image per camera (by name; a camera may
-        be left out): a MultiLocation, never an exception for what the images show."""
+        be left out): a MultiLocation, never an exception for what the images show;
+        timing_ms["total"] whether located or not."""
         start = time.perf_counter()
+        out = self._locate(images, product, start)
+        out.timing_ms.setdefault("total", 1000 * (time.perf_counter() - start))
+        return out
+
+    def _locate(self, images: dict[str, np.ndarray], product: Product, start: float):
         unknown = sorted(set(images) - set(self.locators))
         if unknown:
             raise ValueError(f"no guidance camera {unknown}; the cell has {list(self.locators)}")
@@ -223,11 +229,14 @@ class MultiLocator:
         # A camera that sees the whole plate (every corner, clear of its border) places
         # the unit by the one-camera pipeline, as a cell with that camera alone would;
         # its refusal stands (on the wide belt's seed 2 the joint fit placed a unit its
-        # camera had refused as not seated flat 6.8 mm off).
-        for name, (found, ok, _) in cams.items():
-            if ok.all():
-                one = self.locators[name].from_corners(found, product, start)
-                return self._from_one_camera(out, name, one)
+        # camera had refused as not seated flat 6.8 mm off). Of several, the one that
+        # sees it furthest from its border: nearest its own nadir, it sees the plate's
+        # edges from above the plate, not from outside.
+        whole = [name for name, (_, ok, _) in cams.items() if ok.all()]
+        if whole:
+            name = max(whole, key=lambda c: border_clearance_px(cams[c][0]))
+            one = self.locators[name].from_corners(cams[name][0], product, start)
+            return self._from_one_camera(out, name, one)
         if problem := self._agree(cams, product):
             out.reason = problem
             return out
@@ -314,8 +323,12 @@ def seam_accuracy(
     {"n", "groups": {"whole" (some camera sees all four corners), "straddling" (every
     corner seen, by no camera all four), "other" (a corner hidden or out of every
     view)}: {"n", "located", "position_mm", "angle_deg", "reasons"}, "whole_one_camera"
-    (the same units by the one camera's default pipeline), "views_seen": how many
-    units each camera saw a corner of}."""
+    (the same units by the one camera's default pipeline), "seam": {"across" (the
+    unit's corners lie nearest to different cameras' nadirs: it lies across the line
+    where the belt passes from one camera's half to the other's), "one_side"}: the same
+    summaries, "views_seen": how many units each camera saw a corner of, "units": each
+    unit's row (index, product, group, across, seen_whole_by, the camera that placed it
+    or None, located, reason, mm, deg)}."""
     from collections import Counter
 
     from data_synth.config import SynthSetup
@@ -334,8 +347,11 @@ def seam_accuracy(
     multi = MultiLocator(cell, network, config)
     single = multi.locators  # each camera's own pipeline
     names = [v.name for v in cell.views]
-    rows: dict[str, list] = {"whole": [], "straddling": [], "other": [], "whole_one_camera": []}
+    rows: dict[str, list] = {
+        g: [] for g in ("whole", "straddling", "other", "whole_one_camera", "across", "one_side")
+    }
     seen_by = Counter()
+    units = []
     bar = Progress(n, "seam", unit="units") if progress else None
     try:
         for i in range(n):
@@ -353,9 +369,14 @@ def seam_accuracy(
             else:
                 group = "other"
             loc = multi.locate(images, sample.product)
-            rows[group].append(
-                _row(loc.located, loc.reason, loc.T_base_object, sample.T_base_object)
-            )
+            row = _row(loc.located, loc.reason, loc.T_base_object, sample.T_base_object)
+            rows[group].append(row)
+            across = across_seam(cell, sample.product, sample.T_base_object)
+            rows["across" if across else "one_side"].append(row)
+            units.append(
+                {"index": i, "product": sample.product.name, "group": group, "across": across,
+                 "seen_whole_by": [names[k] for k in whole], "camera": loc.camera, **row}
+            )  # fmt: skip
             if whole.size:
                 name = names[whole[0]]
                 one = single[name].locate(images[name], sample.product)
@@ -387,8 +408,31 @@ def seam_accuracy(
         "seed": seed,
         "groups": {g: summary(rows[g]) for g in ("whole", "straddling", "other")},
         "whole_one_camera": summary(rows["whole_one_camera"]),
+        "seam": {g: summary(rows[g]) for g in ("across", "one_side")},
+        "units": units,
         "views_seen": dict(seen_by),
     }
+
+
+def across_seam(cell: Cell, product: Product, T_base_object: np.ndarray) -> bool:
+    """True when the unit's top-plate corners (T_base_object (4, 4), mm) lie nearest,
+    on the belt, to more than one guidance camera's nadir (the point of the belt below
+    the camera's centre): the unit lies across a seam between the cameras' shares of
+    the belt."""
+    T_belt_base = se3.invert(cell.T_base_belt)
+    nadir_xy = np.array([(T_belt_base @ v.T_base_eth)[:2, 3] for v in cell.views])
+    T_belt_object = T_belt_base @ se3.as_array("T_base_object", T_base_object, (4, 4))
+    xy = se3.transform_points(T_belt_object, product.top_plate_corners_mm)[:, :2]
+    nearest = np.argmin(np.linalg.norm(xy[:, None] - nadir_xy[None], axis=2), axis=1)
+    return len(set(nearest.tolist())) > 1
+
+
+def border_clearance_px(found) -> float:
+    """How far (full-resolution pixels) the corners found (inference.locator.Found)
+    stay from their image's border, at the nearest."""
+    w, h = found.camera.width_px, found.camera.height_px
+    uv = np.asarray(found.uv_px, float) + 0.5  # pixel centres at integers: edges at -0.5
+    return float(np.min(np.concatenate([uv, [w, h] - uv], axis=1)))
 
 
 def _off_px(views: list[CornerView], T_belt_object: np.ndarray) -> np.ndarray:

@@ -15,9 +15,16 @@ Routes:
   reading then, mm, returned as ``capture`` with the targets they refer to (the
   targets are where the unit was at the capture; a controller following the belt
   carries them by its travel since).
-- ``GET /v1/products``, ``GET /healthz`` (the process answers), ``GET /readyz`` (model
-  loaded and warmed up), ``GET /metrics`` (Prometheus text, this worker's), ``GET /``
-  (the operator page).
+- ``POST /v1/locate_views?product=NAME`` (or ``light_screen_mm``; the type must be told),
+  on a cell with several guidance cameras (configs/cell_wide.yaml): a multipart body
+  with one file field per camera, named as the cell names it -> the
+  ``mixline locate --image CAMERA=IMG ...`` JSON (inference.multiview), and with
+  ``&overlay=true`` ``topview_png_base64``: the cameras' merged top view at the type's
+  top plate, the plate drawn where it was placed (inference.topview), and the cameras'
+  mutual offset there as ``topview_offsets``. ``capture_s``/``belt_mm`` as above.
+- ``GET /v1/cameras`` (the cell's guidance cameras), ``GET /v1/products``,
+  ``GET /healthz`` (the process answers), ``GET /readyz`` (model loaded and warmed up),
+  ``GET /metrics`` (Prometheus text, this worker's), ``GET /`` (the operator page).
 
 Bad input is answered with its reason and never 500: too large a body 413; not an
 image, or a corrupt one, 400; an image whose size is not the guidance camera's field,
@@ -48,6 +55,8 @@ from starlette.exceptions import HTTPException as StarletteHTTPException
 from starlette.requests import ClientDisconnect
 
 from inference.locator import LocateInputError, Locator, image_camera
+from inference.multiview import MultiLocator
+from mixline import se3
 from mixline.cell import Cell
 from mixline.config import Catalogue
 from mixline.fileio import json_safe
@@ -209,6 +218,8 @@ class LocateService:
     cell: Cell
     catalogue: Catalogue
     locator: Locator
+    #: The joint fit over the cell's guidance cameras; None for a one-camera cell.
+    multi: MultiLocator | None = None
 
     def products(self, product: str | None, light_screen_mm: str | None):
         """The types to try; ApiError 422 for an unknown one or sizes matching none."""
@@ -233,12 +244,60 @@ class LocateService:
                 raise ApiError(422, str(exc)) from None
         return list(self.catalogue.products)
 
-    def check_size(self, width_px: int, height_px: int) -> None:
-        """ApiError 422 unless the size is the guidance camera's field at some scale."""
+    def check_size(self, width_px: int, height_px: int, camera=None) -> None:
+        """ApiError 422 unless the size is the camera's field (default: the first
+        guidance camera) at some scale."""
         try:
-            image_camera(self.cell.guidance, width_px, height_px)
+            image_camera(camera or self.cell.guidance, width_px, height_px)
         except LocateInputError as exc:
             raise ApiError(422, str(exc)) from None
+
+    def image(self, data: bytes, camera=None) -> np.ndarray:
+        """The body's image, its size checked (check_size) from its header before it is
+        decoded, and again after (the header may lie)."""
+        self.check_size(*image_header_size(data), camera)
+        image = decode_image(data)
+        self.check_size(image.shape[1], image.shape[0], camera)
+        return image
+
+    def locate_views(
+        self,
+        files: dict[str, bytes],
+        product: str | None,
+        light_screen_mm: str | None,
+        overlay: bool,
+        capture: dict | None = None,
+    ) -> dict:
+        """One unit from one image per guidance camera (files: by camera name)."""
+        if self.multi is None:
+            raise ApiError(422, "this cell has one guidance camera: POST /v1/locate")
+        if product is None and light_screen_mm is None:
+            raise ApiError(422, "one unit under several cameras needs its type: give "
+                           "product or light_screen_mm")  # fmt: skip
+        kind = self.products(product, light_screen_mm)[0]
+        views = {v.name: v for v in self.cell.views}
+        images = {}
+        for name, data in files.items():
+            if name not in views:
+                raise ApiError(422, f"no guidance camera {name!r}; the cell has {list(views)}")
+            images[name] = self.image(data, views[name].camera)
+        if not images:
+            raise ApiError(400, f"no image: send one file field per camera ({list(views)})")
+        loc, out = _answer(lambda: self.multi.locate(images, kind), capture)
+        if overlay:
+            from inference.topview import belt_top_view, draw_plate
+
+            full = {
+                name: cv2.resize(im, (views[name].camera.width_px, views[name].camera.height_px))
+                for name, im in images.items()
+            }
+            top = belt_top_view(self.cell, full, kind.height_mm, mm_per_px=3.0)
+            if loc.located:
+                T_belt_object = se3.compose(se3.invert(self.cell.T_base_belt), loc.T_base_object)
+                draw_plate(top, T_belt_object, kind.top_plate_corners_mm, (60, 220, 60))
+            out["topview_png_base64"] = _png_base64(top.picture)
+            out["topview_offsets"] = top.offsets
+        return out
 
     def locate(
         self,
@@ -249,28 +308,38 @@ class LocateService:
         capture: dict | None = None,
     ) -> dict:
         products = self.products(product, light_screen_mm)
-        self.check_size(*image_header_size(data))
-        image = decode_image(data)
-        self.check_size(image.shape[1], image.shape[0])  # the header may lie
-        try:
-            loc = (
-                self.locator.locate(image, products[0])
-                if len(products) == 1
-                else self.locator.locate_any(image, products)
-            )
-        except LocateInputError as exc:
-            raise ApiError(422, str(exc)) from None
-        out = loc.to_json()
-        if capture:
-            out["capture"] = capture
+        image = self.image(data)
+        if len(products) == 1:
+            loc, out = _answer(lambda: self.locator.locate(image, products[0]), capture)
+        else:
+            loc, out = _answer(lambda: self.locator.locate_any(image, products), capture)
         if overlay:
             from inference.overlay import draw_location
 
             drawn = draw_location(image, loc, self.cell.guidance, self.catalogue.get(loc.product))
-            ok, buf = cv2.imencode(".png", drawn)
-            if ok:
-                out["overlay_png_base64"] = base64.b64encode(buf.tobytes()).decode("ascii")
+            out["overlay_png_base64"] = _png_base64(drawn)
         return out
+
+
+def _answer(locate: Callable, capture: dict | None):
+    """(locate()'s result, its JSON with the capture when given); ApiError 422 for what
+    the locator refuses to take (LocateInputError)."""
+    try:
+        loc = locate()
+    except LocateInputError as exc:
+        raise ApiError(422, str(exc)) from None
+    out = loc.to_json()
+    if capture:
+        out["capture"] = capture
+    return loc, out
+
+
+def _png_base64(image: np.ndarray) -> str:
+    """The image as a PNG, base64 (ASCII)."""
+    ok, buf = cv2.imencode(".png", image)
+    if not ok:
+        raise ValueError(f"could not encode a {image.shape} image as PNG")
+    return base64.b64encode(buf.tobytes()).decode("ascii")
 
 
 def load_service(
@@ -288,7 +357,8 @@ def load_service(
     catalogue = load_catalogue(products_path or CONFIG_DIR / "products.yaml")
     config, named = load_locate_config(config_path or CONFIG_DIR / "locate.yaml")
     runner = load_runner(model or named, threads=config.threads)
-    return LocateService(cell, catalogue, Locator(cell, runner, config))
+    multi = MultiLocator(cell, runner, config) if len(cell.views) > 1 else None
+    return LocateService(cell, catalogue, Locator(cell, runner, config), multi)
 
 
 def create_app(
@@ -363,7 +433,8 @@ def create_app(
         metrics.observe(label, response.status_code, time.perf_counter() - t0)
         return response
 
-    async def read_body(request: Request) -> bytes:
+    async def read_raw(request: Request) -> bytes:
+        """The body as sent, at most max_body_bytes, within body_timeout_s."""
         length = request.headers.get("content-length", "")
         if length.isascii() and length.isdigit() and int(length) > max_body_bytes:
             raise ApiError(413, f"the body is {int(length)} bytes; at most {max_body_bytes}")
@@ -383,22 +454,31 @@ def create_app(
             raise ApiError(408, f"the body took over {body_timeout_s:g} s to arrive") from None
         except ClientDisconnect:
             raise ApiError(400, "the client went away before the body arrived") from None
-        data = b"".join(chunks)
-        ctype = request.headers.get("content-type", "").split(";")[0].strip().lower()
-        if ctype != "multipart/form-data":
-            return data
-        return await _multipart_image(request, data, max_body_bytes)
+        return b"".join(chunks)
 
-    @app.post("/v1/locate")
-    async def locate(
-        request: Request,
-        product: str | None = None,
-        light_screen_mm: str | None = None,
-        overlay: bool = False,
-        capture_s: float | None = None,
-        belt_mm: float | None = None,
-    ):
-        capture = _capture(capture_s, belt_mm)
+    def is_multipart(request: Request) -> bool:
+        ctype = request.headers.get("content-type", "").split(";")[0].strip().lower()
+        return ctype == "multipart/form-data"
+
+    async def read_body(request: Request) -> bytes:
+        """The image: the body itself, or a multipart body's ``image`` field."""
+        data = await read_raw(request)
+        if not is_multipart(request):
+            return data
+        image = (await _multipart_files(request, data, max_body_bytes)).get("image")
+        if image is None:
+            raise ApiError(400, "the multipart body needs a file field named 'image'")
+        return image
+
+    async def read_files(request: Request) -> dict[str, bytes]:
+        """A multipart body's file fields, by name (one per guidance camera)."""
+        if not is_multipart(request):
+            raise ApiError(400, "send a multipart body: one file field per guidance camera")
+        return await _multipart_files(request, await read_raw(request), max_body_bytes)
+
+    async def run_locate(method: str, request: Request, reader, *args):
+        """service.<method>(what reader(request) read, *args) on the locate thread, one
+        place in the queue held while it runs."""
         if not state["ready"]:
             raise ApiError(503, _not_ready(state))
         if slots["taken"] >= slots["limit"]:
@@ -406,11 +486,9 @@ def create_app(
         slots["taken"] += 1
         job = None
         try:
-            data = await read_body(request)
+            body = await reader(request)
             service: LocateService = state["service"]
-            job = state["executor"].submit(
-                service.locate, data, product, light_screen_mm, overlay, capture
-            )
+            job = state["executor"].submit(getattr(service, method), body, *args)
             # The place is given back when the locate itself ends, even if this
             # request is cancelled meanwhile (the thread goes on with it).
             job.add_done_callback(lambda _f: slots.__setitem__("taken", slots["taken"] - 1))
@@ -420,6 +498,37 @@ def create_app(
                 slots["taken"] -= 1
         metrics.result(out["located"])
         return JSONResponse(json_safe(out))
+
+    def locate_route(method: str, reader):
+        """The route that runs service.<method> on what reader reads of the request."""
+
+        async def route(
+            request: Request,
+            product: str | None = None,
+            light_screen_mm: str | None = None,
+            overlay: bool = False,
+            capture_s: float | None = None,
+            belt_mm: float | None = None,
+        ):
+            capture = _capture(capture_s, belt_mm)
+            return await run_locate(
+                method, request, reader, product, light_screen_mm, overlay, capture
+            )
+
+        return route
+
+    app.post("/v1/locate")(locate_route("locate", read_body))
+    app.post("/v1/locate_views")(locate_route("locate_views", read_files))
+
+    @app.get("/v1/cameras")
+    async def cameras():
+        service: LocateService | None = state["service"]
+        if service is None:
+            raise ApiError(503, _not_ready(state))
+        return [
+            {"name": v.name, "width_px": v.camera.width_px, "height_px": v.camera.height_px}
+            for v in service.cell.views
+        ]
 
     @app.get("/v1/products")
     async def products():
@@ -470,8 +579,8 @@ def _not_ready(state: dict) -> str:
     return "the model is not loaded yet"
 
 
-async def _multipart_image(request, data: bytes, max_bytes: int) -> bytes:
-    """The ``image`` field of a multipart body already read (and size-checked)."""
+async def _multipart_files(request, data: bytes, max_bytes: int) -> dict[str, bytes]:
+    """The file fields of a multipart body already read (and size-checked), by name."""
     sent = False
 
     async def receive():
@@ -483,15 +592,19 @@ async def _multipart_image(request, data: bytes, max_bytes: int) -> bytes:
 
     try:
         form = await Request(request.scope, receive).form(
-            max_files=1, max_fields=8, max_part_size=max_bytes
+            max_files=8, max_fields=8, max_part_size=max_bytes
         )
     except Exception as exc:  # the parser's errors are not one class across versions
         raise ApiError(400, f"a malformed multipart body: {exc}") from None
     try:
-        upload = form.get("image")
-        if upload is None or isinstance(upload, str):
-            raise ApiError(400, "the multipart body needs a file field named 'image'")
-        return await upload.read()
+        files = {}
+        for name, value in form.multi_items():
+            if isinstance(value, str):
+                continue
+            if name in files:
+                raise ApiError(400, f"the multipart body has two files named {name!r}")
+            files[name] = await value.read()
+        return files
     finally:
         await form.close()
 

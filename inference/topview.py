@@ -140,3 +140,71 @@ def view_offset_mm(
     (dc, dr), _ = cv2.phaseCorrelate(a, b, window)
     # b's content sits (dc, dr) pixels from a's: columns are +x, rows -y.
     return np.array([dc, -dr]) * grid.res_mm, int(both.sum())
+
+
+@dataclass
+class TopView:
+    """The merged top view of a cell's guidance images (belt_top_view): the picture
+    (rows, cols, 3) BGR uint8 with its grid drawn, its TopGrid, the plane's height (mm
+    above the belt) and, for each pair of cameras that overlap ("b vs a"), b's shift
+    from a ({"dx_mm", "dy_mm", "overlap_px"} or {"problem"})."""
+
+    picture: np.ndarray
+    grid: TopGrid
+    height_mm: float
+    offsets: dict[str, dict]
+
+
+#: The belt shown around the usable area, mm.
+TOP_VIEW_MARGIN_MM = 150.0
+
+
+def belt_top_view(cell, images: dict, height_mm: float = 0.0, mm_per_px: float = 2.0) -> TopView:
+    """Each guidance image (by camera name: mixline.cell.Cell.views; (H, W) grey at the
+    camera's resolution) rectified onto the plane z = height_mm of the cell's belt frame
+    and merged, over the usable area and a margin, mm_per_px a pixel; a 100 mm grid
+    (the belt frame's axes brighter) and the usable area drawn. ValueError for an
+    unknown camera or an image of another size than its camera's."""
+    if not (np.isfinite(mm_per_px) and mm_per_px > 0):
+        raise ValueError(f"mm_per_px must be > 0, got {mm_per_px}")
+    views = {v.name: v for v in cell.views}
+    grid = TopGrid(cell.usable_area_mm + np.array([[-1.0, 1.0]]) * TOP_VIEW_MARGIN_MM, mm_per_px)
+    warped = {}
+    for name, image in images.items():
+        if name not in views:
+            raise ValueError(f"no guidance camera {name!r}; the cell has {list(views)}")
+        v = views[name]
+        T_eth_belt = se3.compose(se3.invert(v.T_base_eth), cell.T_base_belt)
+        try:
+            warped[name] = rectify(image, v.camera, T_eth_belt, grid, height_mm)
+        except ValueError as exc:
+            raise ValueError(f"{name}: {exc}") from None
+    top = cv2.cvtColor(merge(list(warped.values())), cv2.COLOR_GRAY2BGR)
+    for x in np.arange(np.ceil(grid.area_mm[0, 0] / 100) * 100, grid.area_mm[0, 1], 100):
+        c = round(float(grid.pixel([[x, 0.0]])[0, 0]))
+        cv2.line(top, (c, 0), (c, top.shape[0]), (0, 160, 255) if x == 0 else (0, 90, 150), 1)
+    for y in np.arange(np.ceil(grid.area_mm[1, 0] / 100) * 100, grid.area_mm[1, 1], 100):
+        r = round(float(grid.pixel([[0.0, y]])[0, 1]))
+        cv2.line(top, (0, r), (top.shape[1], r), (0, 160, 255) if y == 0 else (0, 90, 150), 1)
+    (x0, x1), (y0, y1) = cell.usable_area_mm
+    a, b = np.round(grid.pixel([[x0, y1], [x1, y0]])).astype(int)
+    cv2.rectangle(top, tuple(a), tuple(b), (80, 220, 80), 1)
+    offsets = {}
+    names = list(warped)
+    for i, a_name in enumerate(names):
+        for b_name in names[i + 1 :]:
+            try:
+                d, n = view_offset_mm(*warped[a_name], *warped[b_name], grid)
+                offsets[f"{b_name} vs {a_name}"] = {"dx_mm": d[0], "dy_mm": d[1], "overlap_px": n}
+            except ValueError as exc:
+                offsets[f"{b_name} vs {a_name}"] = {"problem": str(exc)}
+    return TopView(top, grid, float(height_mm), offsets)
+
+
+def draw_plate(top: TopView, T_belt_object: np.ndarray, corners_mm: np.ndarray, colour) -> None:
+    """The top plate's outline (corners_mm (4, 3), object frame) at T_belt_object (4, 4)
+    drawn on the top view's picture in place, where it stands (its corners' x, y)."""
+    xy = se3.transform_points(se3.as_array("T_belt_object", T_belt_object, (4, 4)), corners_mm)
+    px = np.round(top.grid.pixel(xy[:, :2])).astype(np.int32)
+    cv2.polylines(top.picture, [px.reshape(-1, 1, 2)], True, colour, 2, cv2.LINE_AA)
+    cv2.circle(top.picture, tuple(int(v) for v in px[0]), 4, colour, -1, cv2.LINE_AA)

@@ -883,7 +883,7 @@ def cmd_topview(args: argparse.Namespace, cell: Cell, catalogue: Catalogue) -> d
     views disagree (their mutual calibration at that plane)."""
     import cv2
 
-    from inference.topview import TopGrid, merge, rectify, view_offset_mm
+    from inference.topview import belt_top_view
     from mixline.fileio import atomic_write_bytes
 
     if args.product and args.height_mm is not None:
@@ -891,47 +891,21 @@ def cmd_topview(args: argparse.Namespace, cell: Cell, catalogue: Catalogue) -> d
     height = _product(catalogue, args.product).height_mm if args.product else args.height_mm or 0.0
     if not (np.isfinite(args.mm_per_px) and args.mm_per_px > 0):
         raise UsageError(f"--mm-per-px must be > 0, got {args.mm_per_px}")
-    views = {v.name: v for v in cell.views}
-    margin = 150.0  # the belt around the usable area
-    grid = TopGrid(cell.usable_area_mm + np.array([[-margin, margin]]), args.mm_per_px)
-    warped = {}
-    for name, path in _camera_paths(args.image, cell, default="guidance").items():
-        v = views[name]
-        image = read_image(path, grey=True)
-        T_eth_belt = se3.compose(se3.invert(v.T_base_eth), cell.T_base_belt)
-        try:
-            warped[name] = rectify(image, v.camera, T_eth_belt, grid, height)
-        except ValueError as exc:
-            raise UsageError(f"--image {name}={path}: {exc}") from None
-    top = cv2.cvtColor(merge(list(warped.values())), cv2.COLOR_GRAY2BGR)
-    # A 100 mm grid, the belt frame's axes brighter, the usable area outlined.
-    for x in np.arange(np.ceil(grid.area_mm[0, 0] / 100) * 100, grid.area_mm[0, 1], 100):
-        c = round(float(grid.pixel([[x, 0.0]])[0, 0]))
-        cv2.line(top, (c, 0), (c, top.shape[0]), (0, 160, 255) if x == 0 else (0, 90, 150), 1)
-    for y in np.arange(np.ceil(grid.area_mm[1, 0] / 100) * 100, grid.area_mm[1, 1], 100):
-        r = round(float(grid.pixel([[0.0, y]])[0, 1]))
-        cv2.line(top, (0, r), (top.shape[1], r), (0, 160, 255) if y == 0 else (0, 90, 150), 1)
-    (x0, x1), (y0, y1) = cell.usable_area_mm
-    a, b = np.round(grid.pixel([[x0, y1], [x1, y0]])).astype(int)
-    cv2.rectangle(top, tuple(a), tuple(b), (80, 220, 80), 1)
-    _, buf = cv2.imencode(".png", top)
+    paths = _camera_paths(args.image, cell, default="guidance")
+    images = {name: read_image(path, grey=True) for name, path in paths.items()}
+    try:
+        top = belt_top_view(cell, images, height, args.mm_per_px)
+    except ValueError as exc:
+        raise UsageError(f"--image {exc}") from None
+    _, buf = cv2.imencode(".png", top.picture)
     atomic_write_bytes(args.out, buf.tobytes())
-    offsets = {}
-    names = list(warped)
-    for i, a_name in enumerate(names):
-        for b_name in names[i + 1 :]:
-            try:
-                d, n = view_offset_mm(*warped[a_name], *warped[b_name], grid)
-                offsets[f"{b_name} vs {a_name}"] = {"dx_mm": d[0], "dy_mm": d[1], "overlap_px": n}
-            except ValueError as exc:
-                offsets[f"{b_name} vs {a_name}"] = {"problem": str(exc)}
     return {
         "out": str(args.out),
-        "cameras": names,
+        "cameras": list(images),
         "height_mm": height,
         "mm_per_px": args.mm_per_px,
-        "area_mm": grid.area_mm.tolist(),
-        "offsets": offsets,
+        "area_mm": top.grid.area_mm.tolist(),
+        "offsets": top.offsets,
     }
 
 

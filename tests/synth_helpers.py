@@ -76,3 +76,26 @@ def edge_corner(coverage: np.ndarray, corner: np.ndarray, neighbours) -> tuple[n
     (p, a), (q, b) = lines
     s, _ = np.linalg.solve(np.column_stack([a, -b]), q - p)
     return p + s * a, used
+
+
+def render_wide_unit(seed: int, index: int):
+    """Unit ``index`` of ``seed`` on the wide belt (configs/cell_wide.yaml), rendered
+    as `mixline seam-eval` renders it (full resolution, the cameras where the cell has
+    them): (its Sample, [(image, Corners) per guidance camera])."""
+    from data_synth.config import SynthSetup
+    from data_synth.scene import Synthesizer
+    from mixline.config import CONFIG_DIR
+
+    overrides = [
+        f"cell={CONFIG_DIR / 'cell_wide.yaml'}",
+        "unit.empty_fraction=0",
+        "camera.scale=1.0",
+        "camera.pose_error.rotation_deg=0",
+        "camera.pose_error.translation_mm=0",
+    ]
+    synth = Synthesizer(SynthSetup(overrides=overrides), seed)
+    try:
+        sample = synth.sample(index)
+        return sample, synth.render_views(sample)
+    finally:
+        synth.close()

@@ -23,7 +23,65 @@ def _view(camera_view, T_belt_object, corners):
 def test_the_wide_cell_has_two_guidance_cameras_across_the_belt():
     assert [v.name for v in WIDE.views] == ["guidance", "guidance_2"]
     d = WIDE.views[1].T_base_eth[:3, 3] - WIDE.views[0].T_base_eth[:3, 3]
-    np.testing.assert_allclose(se3.invert(WIDE.T_base_belt)[:3, :3] @ d, [0, -1100, 0], atol=1)
+    np.testing.assert_allclose(se3.invert(WIDE.T_base_belt)[:3, :3] @ d, [0, -700, 0], atol=1)
+
+
+def test_every_unit_on_the_wide_belt_is_seen_whole_by_a_camera():
+    """The wide cell's fields overlap by a unit's length: every footprint in the usable
+    area (any type, any yaw) has its four corners 24 px inside one camera's image, and
+    units across the middle line are seen whole by both cameras often."""
+    from mixline.cell import T_belt_object_on_belt, footprint_in_area
+
+    rng = np.random.default_rng(3)
+    area = WIDE.usable_area_mm
+    T_belt_eth = [se3.invert(WIDE.T_base_belt) @ v.T_base_eth for v in WIDE.views]
+    products = load_catalogue().products
+    seen, n = [], 0
+    while n < 500:
+        product = products[rng.integers(len(products))]
+        xy, yaw = rng.uniform(area[:, 0], area[:, 1]), rng.uniform(0, 2 * np.pi)
+        T = T_belt_object_on_belt(product, xy, yaw)
+        if not footprint_in_area(product, T, area):
+            continue
+        n += 1
+        whole = []
+        for v, T_be in zip(WIDE.views, T_belt_eth, strict=True):
+            xyz = se3.transform_points(se3.invert(T_be) @ T, product.top_plate_corners_mm)
+            whole.append(bool(np.all(v.camera.in_image(v.camera.project(xyz), 24.0))))
+        seen.append(whole)
+    seen = np.array(seen)
+    assert seen.any(axis=1).all()
+    assert 0.2 < seen.all(axis=1).mean() < 0.6
+
+
+def test_a_unit_across_the_seam_is_one_whose_corners_lie_nearest_to_different_cameras():
+    from inference.multiview import across_seam
+
+    T_base_belt = WIDE.T_base_belt
+    W, D = PRODUCT.width_mm, PRODUCT.depth_mm
+    # Its length across the belt, centred on the middle line: TL, BL towards the
+    # first camera (belt y = +350), TR, BR towards the second (y = -350).
+    T = se3.make_T(se3.Rz(np.radians(-90.0)), [-D / 2, W / 2, PRODUCT.height_mm])
+    assert across_seam(WIDE, PRODUCT, T_base_belt @ T)
+    # The same unit 400 mm further towards the first camera: every corner nearest it.
+    T_near = se3.translation([0.0, 400.0, 0.0]) @ T
+    assert not across_seam(WIDE, PRODUCT, T_base_belt @ T_near)
+    # Along the belt on the middle line, 1 mm to the far side: nearest the second.
+    T_along = se3.make_T(np.eye(3), [-W / 2, -D - 1.0, PRODUCT.height_mm])
+    assert not across_seam(WIDE, PRODUCT, T_base_belt @ T_along)
+
+
+def test_the_border_clearance_is_the_nearest_corners_distance_to_an_edge():
+    from types import SimpleNamespace
+
+    from inference.multiview import border_clearance_px
+
+    camera = SimpleNamespace(width_px=100, height_px=80)
+    # Pixel centres at integers: the image spans -0.5 .. 99.5 across, -0.5 .. 79.5 down.
+    uv = np.array([[10.0, 20.0], [90.0, 20.0], [90.0, 75.0], [10.0, 70.0]])
+    assert border_clearance_px(SimpleNamespace(uv_px=uv, camera=camera)) == pytest.approx(4.5)
+    uv[2] = [96.0, 60.0]
+    assert border_clearance_px(SimpleNamespace(uv_px=uv, camera=camera)) == pytest.approx(3.5)
 
 
 def test_corners_split_between_two_cameras_give_the_pose_exactly():
@@ -41,58 +99,62 @@ def test_corners_split_between_two_cameras_give_the_pose_exactly():
         plane_pose_views([_view(WIDE.views[0], T, (0,))], PRODUCT.height_mm, 0.5)
 
 
-def test_a_unit_straddling_the_seam_is_located_from_both_cameras():
-    """Rendered on the wide belt (seed 1, unit 6: TL and BL in the first camera's view,
-    TR and BR in the second's), the reference network's corners from both images fit
-    one pose, refined on both outlines."""
-    from data_synth.config import SynthSetup
-    from data_synth.scene import Synthesizer
+def _hide(image: np.ndarray, uv_px: np.ndarray, radius_px: int = 60) -> np.ndarray:
+    """A copy of the image with a flat grey square over uv_px: a corner hidden."""
+    out = image.copy()
+    u, v = np.round(uv_px).astype(int)
+    out[max(0, v - radius_px) : v + radius_px, max(0, u - radius_px) : u + radius_px] = 90
+    return out
+
+
+def test_a_unit_across_the_seam_is_located_from_both_cameras():
+    """Rendered on the wide belt (seed 1, unit 3: across the middle line, seen whole by
+    both cameras): the camera that sees it furthest from its border places it, by its
+    own pipeline, to the bit. With a corner hidden from each camera (TR from the first,
+    BL from the second), no camera sees it whole: the corners of both images fit one
+    pose, refined on both outlines."""
+    from synth_helpers import render_wide_unit
+
     from inference.locator import load_locate_config
-    from inference.multiview import MultiLocator
+    from inference.multiview import MultiLocator, across_seam, border_clearance_px
     from train.evaluate import load_runner
 
-    overrides = [
-        f"cell={CONFIG_DIR / 'cell_wide.yaml'}",
-        "unit.empty_fraction=0",
-        "camera.scale=1.0",
-        "camera.pose_error.rotation_deg=0",
-        "camera.pose_error.translation_mm=0",
-    ]
-    synth = Synthesizer(SynthSetup(overrides=overrides), 1)
-    try:
-        sample = synth.sample(6)
-        rendered = synth.render_views(sample)
-        whole = synth.sample(0)  # seen whole by the first camera
-        whole_images = [im for im, _ in synth.render_views(whole)]
-    finally:
-        synth.close()
-    visible = [c.visibility.tolist() for _, c in rendered]
-    assert visible == [[2, 0, 0, 2], [0, 2, 2, 0]]  # no camera sees it whole
+    sample, rendered = render_wide_unit(1, 3)
+    assert [c.visibility.tolist() for _, c in rendered] == [[2, 2, 2, 2]] * 2
+    assert across_seam(WIDE, sample.product, sample.T_base_object)
     config, model = load_locate_config()
     multi = MultiLocator(WIDE, load_runner(model, threads=1), config)
     images = {v.name: im for v, (im, _) in zip(WIDE.views, rendered, strict=True)}
     loc = multi.locate(images, sample.product)
     assert loc.located, loc.reason
-    assert loc.camera is None  # the joint fit: no camera saw it whole
-    assert {c["name"] for c in loc.corners["guidance"]} <= {"TL", "BL"}
-    assert {c["name"] for c in loc.corners["guidance_2"]} <= {"TR", "BR"}
-    d_mm, a_rad = se3.pose_difference(loc.T_base_object, sample.T_base_object)
+    clearance = {
+        name: border_clearance_px(multi.locators[name].corners(im)) for name, im in images.items()
+    }
+    assert loc.camera == max(clearance, key=clearance.get)
+    alone = multi.locators[loc.camera].locate(images[loc.camera], sample.product)
+    T_alone = se3.compose(multi.locators[loc.camera].cell.T_base_eth, alone.T_eth_object)
+    np.testing.assert_array_equal(loc.T_base_object, T_alone)
+    assert [t["T_base_robot"] for t in loc.targets] == [t["T_base_robot"] for t in alone.targets]
+
+    hidden = {
+        "guidance": _hide(images["guidance"], rendered[0][1].uv_px[1]),
+        "guidance_2": _hide(images["guidance_2"], rendered[1][1].uv_px[3]),
+    }
+    joint = multi.locate(hidden, sample.product)
+    assert joint.located, joint.reason
+    assert joint.camera is None  # the joint fit: no camera saw it whole
+    assert "TR" not in {c["name"] for c in joint.corners["guidance"]}
+    assert "BL" not in {c["name"] for c in joint.corners["guidance_2"]}
+    d_mm, a_rad = se3.pose_difference(joint.T_base_object, sample.T_base_object)
     assert d_mm < 1.5 and np.degrees(a_rad) < 0.2, (d_mm, np.degrees(a_rad))
-    assert loc.targets and all("T_base_robot" in t for t in loc.targets)
+    assert joint.targets and all("T_base_robot" in t for t in joint.targets)
     with pytest.raises(ValueError, match="no guidance camera"):
         multi.locate({"guidance_7": images["guidance"]}, sample.product)
-    # Seen whole by one camera: that camera's own pipeline places it, to the bit.
-    seen = multi.locate(dict(zip(images, whole_images, strict=True)), whole.product)
-    alone = multi.locators["guidance"].locate(whole_images[0], whole.product)
-    assert seen.located and seen.camera == "guidance" and alone.located
-    T_alone = se3.compose(WIDE.T_base_eth, alone.T_eth_object)
-    np.testing.assert_array_equal(seen.T_base_object, T_alone)
-    assert [t["T_base_robot"] for t in seen.targets] == [t["T_base_robot"] for t in alone.targets]
     # A fit less sure of the plate's turn than asked is not trusted: no targets.
     strict = MultiLocator(WIDE, multi.locators["guidance"].network, config, max_turn_sigma_deg=1e-4)
-    refused = strict.locate(images, sample.product)
+    refused = strict.locate(hidden, sample.product)
     assert not refused.located and "holds the plate's turn to" in refused.reason
-    assert refused.targets == []
+    assert refused.targets == [] and refused.timing_ms["total"] > 0
 
 
 @pytest.mark.parametrize(

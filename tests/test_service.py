@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import struct
 import threading
 
@@ -255,10 +256,14 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
-def test_the_operator_page_uploads_an_image_and_shows_the_overlay(parts, tmp_path):
-    """In a real headless browser (Debian's chromium, driven by chromedriver)."""
+@contextlib.contextmanager
+def operator_page(service: LocateService):
+    """The service on a free port and its operator page open in a real headless browser
+    (Debian's chromium, driven by chromedriver; skipped without them): yields the
+    browser (selenium) once the service is ready and the page loaded."""
     import shutil
     import time
+    import urllib.request
 
     import uvicorn
 
@@ -266,27 +271,18 @@ def test_the_operator_page_uploads_an_image_and_shows_the_overlay(parts, tmp_pat
     if chromedriver is None or shutil.which("chromium") is None:
         pytest.skip("needs Debian's chromium and chromium-driver (scripts/setup.sh installs them)")
     webdriver = pytest.importorskip("selenium.webdriver")
-    from selenium.webdriver.common.by import By
-    from selenium.webdriver.support.ui import WebDriverWait
-
-    cell, catalogue = parts
-    service = LocateService(cell, catalogue, Locator(cell, SlowNetwork()))
     port = _free_port()
     server = uvicorn.Server(
         uvicorn.Config(create_app(lambda: service), host="127.0.0.1", port=port, log_level="error")
     )
     thread = threading.Thread(target=server.run, daemon=True)
     thread.start()
-    image = tmp_path / "unit.png"
-    image.write_bytes(_png())
     options = webdriver.ChromeOptions()
     for flag in ("--headless=new", "--no-sandbox", "--disable-gpu", "--disable-dev-shm-usage"):
         options.add_argument(flag)
     options.binary_location = shutil.which("chromium")
     browser = webdriver.Chrome(service=webdriver.ChromeService(chromedriver), options=options)
     try:
-        import urllib.request
-
         deadline = time.monotonic() + 60
         while time.monotonic() < deadline:
             try:
@@ -295,24 +291,43 @@ def test_the_operator_page_uploads_an_image_and_shows_the_overlay(parts, tmp_pat
             except OSError:
                 time.sleep(0.1)
         browser.get(f"http://127.0.0.1:{port}/")
-        wait = WebDriverWait(browser, 60)
-        wait.until(lambda b: len(b.find_elements(By.CSS_SELECTOR, "#product option")) > 1)
-        browser.find_element(By.ID, "image").send_keys(str(image))
-        browser.find_element(By.ID, "go").click()
-        wait.until(lambda b: b.find_element(By.ID, "overlay").is_displayed())
-        wait.until(lambda b: b.execute_script("return document.getElementById('overlay').complete"))
-        shown = browser.execute_script(
-            "const i = document.getElementById('overlay');return [i.naturalWidth, i.naturalHeight];"
-        )
-        assert shown == [W, H]
-        status = browser.find_element(By.ID, "status").text
-        assert status.startswith("Not located:") and "ms" in status
-        corners = browser.find_elements(By.CSS_SELECTOR, "#tables table:first-child tr")
-        assert len(corners) == 5  # the head and TL, TR, BR, BL
+        yield browser
     finally:
         browser.quit()
         server.should_exit = True
         thread.join(10)
+
+
+def picture_size(browser) -> list[int]:
+    """The operator page's picture, once shown and loaded: [width, height] px."""
+    from selenium.webdriver.common.by import By
+    from selenium.webdriver.support.ui import WebDriverWait
+
+    wait = WebDriverWait(browser, 60)
+    wait.until(lambda b: b.find_element(By.ID, "overlay").is_displayed())
+    wait.until(lambda b: b.execute_script("return document.getElementById('overlay').complete"))
+    return browser.execute_script(
+        "const i = document.getElementById('overlay');return [i.naturalWidth, i.naturalHeight];"
+    )
+
+
+def test_the_operator_page_uploads_an_image_and_shows_the_overlay(parts, tmp_path):
+    cell, catalogue = parts
+    image = tmp_path / "unit.png"
+    image.write_bytes(_png())
+    with operator_page(LocateService(cell, catalogue, Locator(cell, SlowNetwork()))) as browser:
+        from selenium.webdriver.common.by import By
+        from selenium.webdriver.support.ui import WebDriverWait
+
+        wait = WebDriverWait(browser, 60)
+        wait.until(lambda b: len(b.find_elements(By.CSS_SELECTOR, "#product option")) > 1)
+        browser.find_element(By.ID, "image").send_keys(str(image))
+        browser.find_element(By.ID, "go").click()
+        assert picture_size(browser) == [W, H]
+        status = browser.find_element(By.ID, "status").text
+        assert status.startswith("Not located:") and "ms" in status
+        corners = browser.find_elements(By.CSS_SELECTOR, "#tables table:first-child tr")
+        assert len(corners) == 5  # the head and TL, TR, BR, BL
 
 
 def test_metrics_name_routes_not_raw_paths(served):
