@@ -13,9 +13,13 @@ by the image's border) loses it; between cameras that found as many, the unit is
 refused. A corner found near an image's border is not used: a
 plate cut by the border makes a corner of its own there.
 
-A camera that sees every corner of the plate, clear of its border, places the unit by
-the one-camera pipeline (inference.locator), as a cell with that camera alone would, and
-its refusal stands; the joint fit is for the units no camera sees whole.
+A camera that sees every corner of the plate, clear of its border, judges the unit by
+the one-camera pipeline (inference.locator), as a cell with that camera alone would
+(of several, the one that sees the corners furthest from its border), and its refusal
+stands. Where it places the unit and another camera sees two of its corners or more,
+the joint fit places it, if it finds a pose (else the one camera's stands): a view from
+above holds the plate's tilt by little, two views from either side hold it well. The
+joint fit is also for the units no camera sees whole.
 The joint fit of the corners then starts the outline fit over every camera at once
 (inference.edges.refine_pose_views: the 6-DoF pose in the robot base against the top
 plate's outline in each image, each camera's part of it), as the one-camera pipeline
@@ -226,17 +230,36 @@ class MultiLocator:
                 if ok[k]
             ]
         out.timing_ms["network"] = 1000 * (time.perf_counter() - start)
-        # A camera that sees the whole plate (every corner, clear of its border) places
-        # the unit by the one-camera pipeline, as a cell with that camera alone would;
-        # its refusal stands (on the wide belt's seed 2 the joint fit placed a unit its
-        # camera had refused as not seated flat 6.8 mm off). Of several, the one that
-        # sees it furthest from its border: nearest its own nadir, it sees the plate's
-        # edges from above the plate, not from outside.
+        # A camera that sees the whole plate (every corner, clear of its border) judges
+        # the unit by the one-camera pipeline, as a cell with that camera alone would,
+        # and its refusal stands (with fields that merely met at the seam, the joint fit
+        # placed a unit its camera had refused as not seated flat 6.8 mm off). Of
+        # several, the one that sees it furthest from its border: nearest its own nadir,
+        # it sees the plate's edges from above the plate, not from outside.
         whole = [name for name, (_, ok, _) in cams.items() if ok.all()]
-        if whole:
-            name = max(whole, key=lambda c: border_clearance_px(cams[c][0]))
-            one = self.locators[name].from_corners(cams[name][0], product, start)
-            return self._from_one_camera(out, name, one)
+        if not whole:
+            return self._joint(out, cams, product, scale, start)
+        name = max(whole, key=lambda c: border_clearance_px(cams[c][0]))
+        one = self.locators[name].from_corners(cams[name][0], product, start)
+        # Placed, and seen by another camera too (two corners or more): the joint fit
+        # places it, where it finds a pose. A view from above holds the plate's tilt by
+        # little; two views 700 mm apart hold it well (wide belt, seed 2: a unit one
+        # camera placed 9.4 mm and 1.2 deg off, the joint fit 0.2 mm and 0.02 deg).
+        if one.located and sum(int(ok.sum()) >= 2 for _, ok, _ in cams.values()) >= 2:
+            joint = self._joint(
+                MultiLocation(False, "", product.name, corners=out.corners,
+                              timing_ms=dict(out.timing_ms)),
+                {c: (found, ok.copy(), ideal) for c, (found, ok, ideal) in cams.items()},
+                product, scale, start,
+            )  # fmt: skip
+            if joint.located:
+                return joint
+        return self._from_one_camera(out, name, one)
+
+    def _joint(self, out: MultiLocation, cams: dict, product: Product, scale: float, start):
+        """The joint fit over every camera's corners (cams: per camera its Found, the
+        corners used (4,) bool, the corners undistorted), then over their outlines,
+        into out."""
         if problem := self._agree(cams, product):
             out.reason = problem
             return out

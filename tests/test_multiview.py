@@ -109,14 +109,14 @@ def _hide(image: np.ndarray, uv_px: np.ndarray, radius_px: int = 60) -> np.ndarr
 
 def test_a_unit_across_the_seam_is_located_from_both_cameras():
     """Rendered on the wide belt (seed 1, unit 3: across the middle line, seen whole by
-    both cameras): the camera that sees it furthest from its border places it, by its
-    own pipeline, to the bit. With a corner hidden from each camera (TR from the first,
-    BL from the second), no camera sees it whole: the corners of both images fit one
-    pose, refined on both outlines."""
+    both cameras): both cameras' corners and outlines place it, by the joint fit. From
+    one camera's image alone, that camera's own pipeline places it, to the bit. With a
+    corner hidden from each camera (TR from the first, BL from the second), no camera
+    sees it whole, and the joint fit places it still."""
     from synth_helpers import render_wide_unit
 
     from inference.locator import load_locate_config
-    from inference.multiview import MultiLocator, across_seam, border_clearance_px
+    from inference.multiview import MultiLocator, across_seam
     from train.evaluate import load_runner
 
     sample, rendered = render_wide_unit(1, 3)
@@ -127,14 +127,18 @@ def test_a_unit_across_the_seam_is_located_from_both_cameras():
     images = {v.name: im for v, (im, _) in zip(WIDE.views, rendered, strict=True)}
     loc = multi.locate(images, sample.product)
     assert loc.located, loc.reason
-    clearance = {
-        name: border_clearance_px(multi.locators[name].corners(im)) for name, im in images.items()
-    }
-    assert loc.camera == max(clearance, key=clearance.get)
-    alone = multi.locators[loc.camera].locate(images[loc.camera], sample.product)
-    T_alone = se3.compose(multi.locators[loc.camera].cell.T_base_eth, alone.T_eth_object)
-    np.testing.assert_array_equal(loc.T_base_object, T_alone)
-    assert [t["T_base_robot"] for t in loc.targets] == [t["T_base_robot"] for t in alone.targets]
+    assert loc.camera is None and set(loc.corners) == {"guidance", "guidance_2"}
+    d_mm, a_rad = se3.pose_difference(loc.T_base_object, sample.T_base_object)
+    assert d_mm < 1.0 and np.degrees(a_rad) < 0.1, (d_mm, np.degrees(a_rad))
+    for name in images:
+        seen = multi.locate({name: images[name]}, sample.product)
+        alone = multi.locators[name].locate(images[name], sample.product)
+        assert seen.camera == name and seen.located == alone.located
+        T_alone = se3.compose(multi.locators[name].cell.T_base_eth, alone.T_eth_object)
+        np.testing.assert_array_equal(seen.T_base_object, T_alone)
+        assert [t["T_base_robot"] for t in seen.targets] == [
+            t["T_base_robot"] for t in alone.targets
+        ]
 
     hidden = {
         "guidance": _hide(images["guidance"], rendered[0][1].uv_px[1]),

@@ -122,7 +122,7 @@ def test_a_unit_across_the_seam_is_located_and_drawn_on_the_top_view():
     assert r.status_code == 200, r.text
     out = r.json()
     assert out["located"], out["reason"]
-    assert out["camera"] in ("guidance", "guidance_2") and out["capture"]["belt_mm"] == 12.5
+    assert out["camera"] is None and out["capture"]["belt_mm"] == 12.5  # the joint fit
     d_mm, _ = se3.pose_difference(np.array(out["T_base_object"]), sample.T_base_object)
     assert d_mm < 1.5
     import base64
