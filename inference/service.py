@@ -56,7 +56,6 @@ from starlette.requests import ClientDisconnect
 
 from inference.locator import LocateInputError, Locator, image_camera
 from inference.multiview import MultiLocator
-from mixline import se3
 from mixline.cell import Cell
 from mixline.config import Catalogue
 from mixline.fileio import json_safe
@@ -285,16 +284,9 @@ class LocateService:
             raise ApiError(400, f"no image: send one file field per camera ({list(views)})")
         loc, out = _answer(lambda: self.multi.locate(images, kind), capture)
         if overlay:
-            from inference.topview import belt_top_view, draw_plate
+            from inference.topview import located_top_view
 
-            full = {
-                name: cv2.resize(im, (views[name].camera.width_px, views[name].camera.height_px))
-                for name, im in images.items()
-            }
-            top = belt_top_view(self.cell, full, kind.height_mm, mm_per_px=3.0)
-            if loc.located:
-                T_belt_object = se3.compose(se3.invert(self.cell.T_base_belt), loc.T_base_object)
-                draw_plate(top, T_belt_object, kind.top_plate_corners_mm, (60, 220, 60))
+            top = located_top_view(self.cell, images, kind, loc.T_base_object)
             out["topview_png_base64"] = _png_base64(top.picture)
             out["topview_offsets"] = top.offsets
         return out

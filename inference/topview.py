@@ -208,3 +208,23 @@ def draw_plate(top: TopView, T_belt_object: np.ndarray, corners_mm: np.ndarray, 
     px = np.round(top.grid.pixel(xy[:, :2])).astype(np.int32)
     cv2.polylines(top.picture, [px.reshape(-1, 1, 2)], True, colour, 2, cv2.LINE_AA)
     cv2.circle(top.picture, tuple(int(v) for v in px[0]), 4, colour, -1, cv2.LINE_AA)
+
+
+def located_top_view(cell, images: dict, product, T_base_object, mm_per_px: float = 3.0):
+    """The belt from above for one unit of type ``product`` (mixline.config.Product)
+    under several cameras: belt_top_view at its top plate's height, the images (by
+    camera name, grey, at any scale of their camera's field) brought to their camera's
+    resolution first, and the plate drawn green where T_base_object (4, 4) puts it
+    (None: not located, nothing drawn). A TopView."""
+    views = {v.name: v.camera for v in cell.views}
+    full = {}
+    for name, image in images.items():
+        camera = views.get(name)
+        if camera is None:
+            raise ValueError(f"no guidance camera {name!r}; the cell has {list(views)}")
+        full[name] = cv2.resize(np.asarray(image), (camera.width_px, camera.height_px))
+    top = belt_top_view(cell, full, product.height_mm, mm_per_px)
+    if T_base_object is not None:
+        T_belt_object = se3.compose(se3.invert(cell.T_base_belt), T_base_object)
+        draw_plate(top, T_belt_object, product.top_plate_corners_mm, (60, 220, 60))
+    return top

@@ -380,7 +380,10 @@ def build_parser() -> argparse.ArgumentParser:
     which.add_argument("--light-screen", metavar="W,H", help="the light screen's width, height, mm")
     lo.add_argument("--json", type=Path, metavar="OUT", help="also write the results here")
     lo.add_argument(
-        "--overlay", type=Path, metavar="OUT.png", help="draw the result (a folder for several)"
+        "--overlay",
+        type=Path,
+        metavar="OUT.png",
+        help="draw the result (a folder for several images; with CAMERA=IMG, the belt from above)",
     )
     le = sub.add_parser(
         "locate-eval", help="the locate pipeline's poses on a labelled synthetic set vs the truth"
@@ -810,8 +813,8 @@ def _locate_views(args, cell: Cell, config, model, products, named: list[str]) -
         raise UsageError(
             "one unit under several cameras needs its type: --product or --light-screen"
         )
-    if args.overlay:
-        raise UsageError("--overlay draws one camera's image; leave it out with CAMERA=IMG")
+    if args.overlay and args.overlay.suffix.lower() not in (".png", ".jpg", ".jpeg"):
+        raise UsageError(f"--overlay {args.overlay}: the belt from above is a .png or .jpg")
     paths = _camera_paths(named, cell)
     images = {name: read_image(path) for name, path in paths.items()}
     multi = MultiLocator(cell, load_runner(model, threads=config.threads), config)
@@ -821,6 +824,20 @@ def _locate_views(args, cell: Cell, config, model, products, named: list[str]) -
         raise UsageError(str(exc)) from None
     out = {"images": {name: str(path) for name, path in paths.items()}}
     out |= loc.to_json()
+    if args.overlay:  # the belt from above, the plate drawn where it was placed
+        import cv2
+
+        from inference.topview import located_top_view
+        from mixline.fileio import atomic_write_bytes
+
+        grey = {name: read_image(path, grey=True) for name, path in paths.items()}
+        top = located_top_view(cell, grey, products[0], loc.T_base_object)
+        ok, buf = cv2.imencode(args.overlay.suffix.lower(), top.picture)
+        if not ok:
+            raise UsageError(f"--overlay {args.overlay}: could not encode the picture")
+        atomic_write_bytes(args.overlay, buf.tobytes())
+        out["overlay"] = str(args.overlay)
+        out["topview_offsets"] = top.offsets
     if args.json:
         atomic_write_text(args.json, _dumps(out) + "\n")
     return out

@@ -168,6 +168,10 @@ def test_a_unit_across_the_seam_is_located_from_both_cameras():
         (["guidance=a.png", "guidance_2=b.png"], "needs its type"),
         (["guidance_9=a.png", "--product", "compact-700"], "no guidance camera 'guidance_9'"),
         (["guidance=a.png", "guidance=b.png", "--product", "compact-700"], "given twice"),
+        (
+            ["guidance=a.png", "guidance_2=b.png", "--product", "compact-700", "--overlay", "o"],
+            "is a .png or .jpg",
+        ),
     ],
 )
 def test_locating_from_several_cameras_refuses_bad_input_in_one_line(argv, message, capsys):
@@ -184,3 +188,30 @@ def test_the_seam_needs_two_cameras(capsys):
 
     assert main(["seam-eval", "--units", "1"]) == 2
     assert "one guidance camera" in capsys.readouterr().err
+
+
+def test_locating_from_several_cameras_draws_the_belt_from_above(tmp_path, capsys):
+    """--overlay with CAMERA=IMG: the merged top view at the type's top plate (here of
+    two unrelated textures: nothing located, nothing drawn on the plate's place)."""
+    import json
+
+    import cv2
+
+    from inference.topview import TOP_VIEW_MARGIN_MM, TopGrid
+    from mixline.cli import main
+
+    args = []
+    for k, name in enumerate(("guidance", "guidance_2")):
+        noise = np.random.default_rng(k).uniform(0, 255, (486, 648)).astype(np.float32)
+        image = cv2.normalize(cv2.GaussianBlur(noise, (0, 0), 4), None, 0, 255, cv2.NORM_MINMAX)
+        cv2.imwrite(str(tmp_path / f"{name}.png"), image.astype(np.uint8))
+        args.append(f"{name}={tmp_path / f'{name}.png'}")
+    out = tmp_path / "top.png"
+    cell = str(CONFIG_DIR / "cell_wide.yaml")
+    argv = ["--cell", cell, "locate", "--image", *args, "--product", "compact-700"]
+    assert main([*argv, "--overlay", str(out)]) == 0
+    result = json.loads(capsys.readouterr().out)
+    assert not result["located"] and result["overlay"] == str(out)
+    assert set(result["topview_offsets"]) == {"guidance_2 vs guidance"}
+    grid = TopGrid(WIDE.usable_area_mm + np.array([[-1.0, 1.0]]) * TOP_VIEW_MARGIN_MM, 3.0)
+    assert cv2.imread(str(out)).shape[:2] == grid.shape
