@@ -52,6 +52,14 @@ from mixline.cell import Cell, product_targets
 from mixline.config import Product
 
 CORNER_NAMES = ("TL", "TR", "BR", "BL")
+#: How seam_accuracy renders its units (data_synth overrides): a unit in every image, at
+#: the cameras' full resolution, each camera exactly where the cell has it.
+SEAM_RENDER = (
+    "unit.empty_fraction=0",
+    "camera.scale=1.0",
+    "camera.pose_error.rotation_deg=0",
+    "camera.pose_error.translation_mm=0",
+)
 #: The corners' joint fit flat on the belt may miss them by this many times max_rms_px:
 #: it cannot tilt, the outline fit after it can.
 PLANE_RMS_FACTOR = 3.0
@@ -359,14 +367,7 @@ def seam_accuracy(
     from inference.accuracy import _stats
     from mixline.progress import Progress
 
-    overrides = (
-        "unit.empty_fraction=0",
-        "camera.scale=1.0",
-        "camera.pose_error.rotation_deg=0",
-        "camera.pose_error.translation_mm=0",
-        *synth_overrides,
-    )
-    synth = Synthesizer(SynthSetup(overrides=overrides), seed)
+    synth = Synthesizer(SynthSetup(overrides=(*SEAM_RENDER, *synth_overrides)), seed)
     multi = MultiLocator(cell, network, config)
     single = multi.locators  # each camera's own pipeline
     names = [v.name for v in cell.views]

@@ -63,6 +63,8 @@ from mixline.identify import IdentificationError, identify
 
 #: The largest body taken (a 5 MP 16-bit PNG is about 10 MB).
 MAX_BODY_BYTES = 32 * 1024 * 1024
+#: The most images one POST /v1/locate_views takes (one per guidance camera).
+MAX_CAMERAS = 8
 #: Requests that may wait for the locator, per worker, beyond the one it runs.
 QUEUE = 4
 #: A body that takes longer than this to arrive is refused (408): a slow client must not
@@ -457,7 +459,7 @@ def create_app(
         data = await read_raw(request)
         if not is_multipart(request):
             return data
-        image = (await _multipart_files(request, data, max_body_bytes)).get("image")
+        image = (await _multipart_files(request, data, max_body_bytes, 1)).get("image")
         if image is None:
             raise ApiError(400, "the multipart body needs a file field named 'image'")
         return image
@@ -466,7 +468,8 @@ def create_app(
         """A multipart body's file fields, by name (one per guidance camera)."""
         if not is_multipart(request):
             raise ApiError(400, "send a multipart body: one file field per guidance camera")
-        return await _multipart_files(request, await read_raw(request), max_body_bytes)
+        data = await read_raw(request)
+        return await _multipart_files(request, data, max_body_bytes, MAX_CAMERAS)
 
     async def run_locate(method: str, request: Request, reader, *args):
         """service.<method>(what reader(request) read, *args) on the locate thread, one
@@ -571,8 +574,9 @@ def _not_ready(state: dict) -> str:
     return "the model is not loaded yet"
 
 
-async def _multipart_files(request, data: bytes, max_bytes: int) -> dict[str, bytes]:
-    """The file fields of a multipart body already read (and size-checked), by name."""
+async def _multipart_files(request, data: bytes, max_bytes: int, max_files: int):
+    """The file fields of a multipart body already read (and size-checked), by name
+    ({name: bytes}); at most max_files of them (the parser refuses more: 400)."""
     sent = False
 
     async def receive():
@@ -584,7 +588,7 @@ async def _multipart_files(request, data: bytes, max_bytes: int) -> dict[str, by
 
     try:
         form = await Request(request.scope, receive).form(
-            max_files=8, max_fields=8, max_part_size=max_bytes
+            max_files=max_files, max_fields=8, max_part_size=max_bytes
         )
     except Exception as exc:  # the parser's errors are not one class across versions
         raise ApiError(400, f"a malformed multipart body: {exc}") from None

@@ -25,6 +25,7 @@ sys.path.insert(0, str(ROOT))
 
 from data_synth.config import SynthSetup  # noqa: E402
 from data_synth.scene import Synthesizer  # noqa: E402
+from inference.multiview import SEAM_RENDER  # noqa: E402
 from mixline.cell import Cell  # noqa: E402
 from mixline.cli import main as mixline  # noqa: E402
 from mixline.config import CONFIG_DIR  # noqa: E402
@@ -70,14 +71,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", type=Path, default=ROOT / "docs" / "wide")
     args = parser.parse_args(argv)
     cell = Cell.load(WIDE)
-    overrides = [
-        f"cell={WIDE}",
-        "unit.empty_fraction=0",
-        "camera.scale=1.0",
-        "camera.pose_error.rotation_deg=0",
-        "camera.pose_error.translation_mm=0",
-    ]
-    synth = Synthesizer(SynthSetup(overrides=overrides), args.seed)
+    synth = Synthesizer(SynthSetup(overrides=[f"cell={WIDE}", *SEAM_RENDER]), args.seed)
     try:
         sample = synth.sample(args.unit)
         rendered = synth.render_views(sample)

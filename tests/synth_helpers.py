@@ -84,15 +84,10 @@ def render_wide_unit(seed: int, index: int):
     them): (its Sample, [(image, Corners) per guidance camera])."""
     from data_synth.config import SynthSetup
     from data_synth.scene import Synthesizer
+    from inference.multiview import SEAM_RENDER
     from mixline.config import CONFIG_DIR
 
-    overrides = [
-        f"cell={CONFIG_DIR / 'cell_wide.yaml'}",
-        "unit.empty_fraction=0",
-        "camera.scale=1.0",
-        "camera.pose_error.rotation_deg=0",
-        "camera.pose_error.translation_mm=0",
-    ]
+    overrides = [f"cell={CONFIG_DIR / 'cell_wide.yaml'}", *SEAM_RENDER]
     synth = Synthesizer(SynthSetup(overrides=overrides), seed)
     try:
         sample = synth.sample(index)

@@ -182,6 +182,12 @@ def test_a_multipart_body_without_an_image_field_is_refused(served):
     assert r.status_code == 400 and "'image'" in r.json()["error"]
 
 
+def test_a_multipart_body_with_more_than_one_file_is_refused(served):
+    one = ("x.png", _png(), "image/png")
+    r = served.post("/v1/locate", files=[("image", one), ("extra", one)])
+    assert r.status_code == 400 and "malformed multipart" in r.json()["error"]
+
+
 def test_requests_beyond_the_queue_get_503_at_once(parts):
     started, net = _client(parts, queue=0)
     with started as client:

@@ -81,6 +81,9 @@ def test_a_body_that_is_not_a_form_or_names_a_camera_twice_is_refused(wide_fake)
     twice = [("guidance", one), ("guidance", one)]
     r = wide_fake.post("/v1/locate_views", params={"product": "compact-700"}, files=twice)
     assert r.status_code == 400 and "two files named 'guidance'" in r.json()["error"]
+    many = [(f"guidance_{k}", one) for k in range(9)]  # more than any cell's cameras
+    r = wide_fake.post("/v1/locate_views", params={"product": "compact-700"}, files=many)
+    assert r.status_code == 400 and "malformed multipart" in r.json()["error"]
     # A form with a text field and no file.
     body = b'--B\r\nContent-Disposition: form-data; name="note"\r\n\r\nx\r\n--B--\r\n'
     r = wide_fake.post(
