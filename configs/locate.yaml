@@ -24,3 +24,8 @@ height_tolerance_mm: 10.0 # the outline's pose: the plate's height above the bel
 # two worst errors (5.7 and 3.6 mm) came from 2 corners, and with 3 the 99th percentile
 # fell from 4.2 to 2.2 mm (0.76 to 0.26 deg), 83 % of those units still placed.
 min_corners: 3
+# A corner found more than this many corner sigmas (corner_sigma_px) from where the
+# outline fit puts it is set aside, and the pose fitted again without it; when that
+# would leave fewer than min_corners, no targets. Such a corner is mostly one hidden
+# by something: the network then peaks where the plate's edge meets the occluder.
+stray_corner_sigma: 4.0

@@ -29,6 +29,8 @@ from mixline.config import Product
 
 #: A corner counts as occluded when something is this much nearer the camera than it.
 OCCLUSION_TOLERANCE_MM = 5.0
+#: How far around a corner corner_labels looks for an occluder's pixels (clearance_px).
+CLEARANCE_RADIUS_PX = 32
 #: The belt runs this much wider than the usable area on each side, to its rails.
 BELT_MARGIN_MM = 70.0
 FLOOR_Z_MM = -860.0
@@ -37,11 +39,14 @@ FLOOR_Z_MM = -860.0
 @dataclass(frozen=True)
 class Corners:
     """Labels of one unit: uv_px (4, 2) distorted pixels (TL, TR, BR, BL), visibility (4,)
-    2 visible, 1 occluded, 0 outside the image (COCO), depth_mm (4,) camera z."""
+    2 visible, 1 occluded, 0 outside the image (COCO), depth_mm (4,) camera z,
+    clearance_px (4,) distance from each corner to the nearest pixel of something over
+    it (inf: nothing within CLEARANCE_RADIUS_PX, or no depth; nan: outside the image)."""
 
     uv_px: np.ndarray
     visibility: np.ndarray
     depth_mm: np.ndarray
+    clearance_px: np.ndarray | None = None
 
 
 @dataclass
@@ -74,7 +79,8 @@ def corner_labels(
     """The four top-plate corners in the image, with COCO visibility.
 
     depth_mm: (H, W) the rendered depth (0 = nothing); a corner inside the image is
-    occluded when the depth at its pixel is more than OCCLUSION_TOLERANCE_MM nearer.
+    occluded when the depth at its pixel is more than OCCLUSION_TOLERANCE_MM nearer;
+    its clearance is the distance from the corner to the nearest such pixel (centres).
     Without a depth image, every corner inside the image counts as visible.
     """
     xyz_eth = se3.transform_points(T_eth_object, product.top_plate_corners_mm)
@@ -86,6 +92,7 @@ def corner_labels(
         uv[front] = camera.project(xyz_eth[front])
     inside = front & camera.in_image(np.nan_to_num(uv, nan=-1e9))
     visibility[inside] = 2
+    clearance = np.where(inside, np.inf, np.nan)
     if depth_mm is not None:
         h, w = depth_mm.shape
         for k in np.flatnonzero(inside):
@@ -94,7 +101,29 @@ def corner_labels(
             d = depth_mm[row, col]
             if 0 < d < z[k] - OCCLUSION_TOLERANCE_MM:
                 visibility[k] = 1
-    return Corners(uv_px=uv, visibility=visibility, depth_mm=z)
+            clearance[k] = _clearance_px(depth_mm, uv[k], z[k] - OCCLUSION_TOLERANCE_MM)
+    return Corners(uv_px=uv, visibility=visibility, depth_mm=z, clearance_px=clearance)
+
+
+def _clearance_px(depth_mm: np.ndarray, uv_px: np.ndarray, nearer_than_mm: float) -> float:
+    """Distance (px) from uv_px (2,) to the nearest pixel centre of depth_mm (H, W) with
+    0 < depth < nearer_than_mm, within CLEARANCE_RADIUS_PX (inf if none)."""
+    h, w = depth_mm.shape
+    r = CLEARANCE_RADIUS_PX
+    c0, r0 = np.floor(uv_px + 0.5).astype(int)
+    cols = np.arange(max(c0 - r, 0), min(c0 + r + 1, w))
+    rows = np.arange(max(r0 - r, 0), min(r0 + r + 1, h))
+    if cols.size == 0 or rows.size == 0:
+        return float("inf")
+    patch = depth_mm[np.ix_(rows, cols)]
+    near = (patch > 0) & (patch < nearer_than_mm)
+    if not near.any():
+        return float("inf")
+    # Pixel centres lie at integer coordinates (u = col), as in the corner's pixel above.
+    dv, du = np.nonzero(near)
+    d = np.hypot(cols[du] - uv_px[0], rows[dv] - uv_px[1])
+    d = d[d <= r]
+    return float(d.min()) if d.size else float("inf")
 
 
 def kelvin_rgb(kelvin: float) -> tuple[float, float, float]:

@@ -14,9 +14,10 @@ outline in the image itself, at its own resolution (inference.edges) -> targets
 (cell.md's chain) with their 1-sigma.
 
 Nothing is sent when the unit is not certain: too few corners, a quadrilateral that is
-not convex or not in TL, TR, BR, BL order, a unit that is not seated flat, or a top
-plate whose size does not match the product type give ``located = False`` and a
-``reason`` that names what is wrong.
+not convex or not in TL, TR, BR, BL order, a corner found off the outline with too few
+others to go on without it, a unit that is not seated flat, or a top plate whose size
+does not match the product type give ``located = False`` and a ``reason`` that names
+what is wrong.
 """
 
 from __future__ import annotations
@@ -75,6 +76,7 @@ class LocateConfig(Strict):
     size_tolerance_mm: Annotated[float, Field(gt=0)] = 15.0
     height_tolerance_mm: Annotated[float, Field(gt=0)] = 10.0
     min_corners: Annotated[int, Field(ge=2, le=4)] = 3
+    stray_corner_sigma: Annotated[float, Field(gt=0)] = 4.0
 
 
 def load_locate_config(path: Path | str = CONFIG_DIR / "locate.yaml") -> tuple[LocateConfig, Path]:
@@ -167,6 +169,8 @@ class Location:
     size_error_mm: float | None = None
     targets: list[dict] = field(default_factory=list)
     timing_ms: dict[str, float] = field(default_factory=dict)
+    #: Corners found but set aside: name -> working pixels from the outline's corner.
+    set_aside_px: dict[str, float] = field(default_factory=dict)
 
     def to_json(self) -> dict:
         """The result as plain JSON types (README: the locate schema)."""
@@ -176,6 +180,7 @@ class Location:
                 "uv_px": self.uv_px[k].tolist(),
                 "score": float(self.score[k]),
                 "found": bool(self.found[k]),
+                "set_aside": n in self.set_aside_px,
             }
             for k, n in enumerate(CORNER_NAMES)
         ]
@@ -350,7 +355,11 @@ class Locator:
         cfg = self.config
         camera = found.camera
         seen = [k for k in range(4) if loc.found[k]]
-        missing = [CORNER_NAMES[k] for k in range(4) if not loc.found[k]]
+        missing = [
+            CORNER_NAMES[k]
+            for k in range(4)
+            if not loc.found[k] and CORNER_NAMES[k] not in loc.set_aside_px
+        ]
         if len(seen) == 0:
             loc.reason = "no unit: no corner found"
             return
@@ -377,6 +386,20 @@ class Locator:
                 outline_problem = self._fit_outline(loc, found, product, seen, ideal, sigma)
                 if outline_problem and cfg.pose == "edges":
                     loc.reason = f"the top plate's outline: {outline_problem}"
+                    return
+                stray = None if outline_problem else self._stray_corner(loc, found, product, seen)
+                if stray is not None:
+                    k, off_px = stray
+                    if len(seen) <= cfg.min_corners:  # the others are too few to go on
+                        loc.reason = (
+                            f"{CORNER_NAMES[k]} is {off_px:.1f} px from the outline's corner, "
+                            f"and without it {len(seen) - 1} corners are too few"
+                        )
+                        return
+                    loc.found[k] = False  # the pose again without it
+                    loc.set_aside_px[CORNER_NAMES[k]] = off_px
+                    loc.poses.clear()
+                    self._pose(loc, found, product)
                     return
             six_dof = loc.poses.get("edges") or loc.poses.get("pnp")
             if six_dof is not None:
@@ -418,11 +441,31 @@ class Locator:
         loc.T_eth_object = chosen.T_eth_object
         loc.reprojection_error_px = chosen.reprojection_error_px
         notes = []
-        if missing:
-            notes.append(f"from {len(seen)} corners ({', '.join(missing)} not found)")
+        if missing or loc.set_aside_px:
+            why = [f"{', '.join(missing)} not found"] if missing else []
+            why += [
+                f"{name} set aside, {off:.1f} px from the outline's corner"
+                for name, off in loc.set_aside_px.items()
+            ]
+            notes.append(f"from {len(seen)} corners ({'; '.join(why)})")
         if outline_problem:
             notes.append(f"outline not used: {outline_problem}")
         loc.reason = "; ".join(notes)
+
+    def _stray_corner(
+        self, loc: Location, found: Found, product: Product, seen: list[int]
+    ) -> tuple[int, float] | None:
+        """The corner found furthest from where the outline fit puts it, with that
+        distance (working pixels), if it is more than ``stray_corner_sigma`` corner
+        sigmas: a corner hidden by something peaks where the plate's edge meets that
+        something, and the network sometimes finds it there (above the threshold)."""
+        corners = found.camera.project(
+            se3.transform_points(loc.poses["edges"].T_eth_object, product.top_plate_corners_mm)
+        )
+        off = np.linalg.norm(corners - loc.uv_px, axis=1) * found.r
+        k = max(seen, key=lambda j: off[j])
+        limit = self.config.stray_corner_sigma * self.config.corner_sigma_px
+        return (k, float(off[k])) if off[k] > limit else None
 
     def _fit_outline(
         self,

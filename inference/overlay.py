@@ -47,7 +47,11 @@ def draw_location(image: np.ndarray, loc: Location, camera_full, product: Produc
             cv2.drawMarker(out, _pt(q), colour, cv2.MARKER_DIAMOND, 14 * s, 2 * s)
             _text(out, t["name"], q + np.array([10 * s, -6 * s]), 0.45 * s, colour)
     for k, name in enumerate(CORNER_NAMES):
-        if loc.found[k]:
+        if name in loc.set_aside_px:  # found, but not where the outline puts it
+            p = loc.uv_px[k]
+            cv2.drawMarker(out, _pt(p), CORNER_BGR[k], cv2.MARKER_TILTED_CROSS, 12 * s, 2 * s)
+            _text(out, f"{name} set aside", p + np.array([8 * s, 16 * s]), 0.45 * s, CORNER_BGR[k])
+        elif loc.found[k]:
             p = loc.uv_px[k]
             cv2.circle(out, _pt(p), 6 * s, CORNER_BGR[k], 2 * s, cv2.LINE_AA)
             _text(

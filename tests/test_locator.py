@@ -13,6 +13,7 @@ from inference.locator import (
     image_camera,
     quad_problem,
 )
+from inference.overlay import CORNER_BGR, draw_location
 from mixline import se3
 from mixline.camera import scaled_camera
 from mixline.cell import Cell, T_belt_object_on_belt
@@ -229,3 +230,40 @@ def test_an_outline_at_the_wrong_height_is_not_trusted():
     strict = LocateConfig(size_tolerance_mm=40.0, pose="edges")
     out = Locator(CELL, PeaksAt(_seen(T)), strict).locate(image, LARGE)
     assert not out.located and out.reason.startswith("the top plate's outline: it puts")
+
+
+def test_a_corner_off_the_outline_is_set_aside():
+    """BL found 4 working pixels along the front edge from the true corner (where an
+    occluder's side would meet the edge): its prior drags the fit; set aside (8 corner
+    sigmas off the outline's corner, limit 4), the other three and the outline place
+    the unit. When the others are too few (min_corners), no targets."""
+    T = _unit(xy=(20.0, -20.0), yaw_deg=28.0)
+    image = render_plate(LARGE, T, WORK.K, WORK.dist, (WORK.width_px, WORK.height_px))
+    image = (image * 255).round().astype(np.uint8)
+    uv = _seen(T)
+    along_front = (uv[2] - uv[3]) / np.linalg.norm(uv[2] - uv[3])
+    uv[3] = uv[3] + 4.0 * along_front
+    loc = Locator(CELL, PeaksAt(uv)).locate(image, LARGE)
+    assert loc.located and loc.pose_method == "edges" and "pnp" not in loc.poses
+    assert loc.reason.startswith("from 3 corners (BL set aside, ")
+    assert set(loc.set_aside_px) == {"BL"} and 3.0 < loc.set_aside_px["BL"] < 5.0
+    corners = {c["name"]: c for c in loc.to_json()["corners"]}
+    assert corners["BL"]["set_aside"] and not corners["BL"]["found"]
+    assert not corners["TL"]["set_aside"] and corners["TL"]["found"]
+    d_mm, a_rad = se3.pose_difference(loc.T_eth_object, T)
+    assert d_mm < 0.3 and np.degrees(a_rad) < 0.03, (d_mm, np.degrees(a_rad))
+    # The overlay marks it with a cross (centre in BL's colour), not a found corner's ring.
+    bl = tuple(np.round(uv[3]).astype(int))
+    drawn = draw_location(image, loc, WORK, LARGE)
+    assert drawn[bl[1], bl[0]].tolist() == list(CORNER_BGR[3])
+    kept = Locator(CELL, PeaksAt(uv), LocateConfig(stray_corner_sigma=20.0)).locate(image, LARGE)
+    assert draw_location(image, kept, WORK, LARGE)[bl[1], bl[0]].tolist() != list(CORNER_BGR[3])
+    assert kept.located and kept.set_aside_px == {} and kept.reason == ""
+    assert se3.pose_difference(kept.T_eth_object, T)[0] > 2 * d_mm
+    uv3 = list(uv)
+    uv3[0] = None  # TL not found: without BL two are left, too few to trust
+    three = Locator(CELL, PeaksAt(uv3)).locate(image, LARGE)
+    assert not three.located and three.targets == [] and three.set_aside_px == {}
+    assert three.reason.startswith("BL is 3.") and three.reason.endswith(
+        "px from the outline's corner, and without it 2 corners are too few"
+    )

@@ -64,6 +64,12 @@ def test_layout_is_coco_keypoints_with_camera_and_pose(reference, guidance):
         shown = kp[:, 2] > 0
         np.testing.assert_allclose(kp[shown, :2], uv.reshape(4, 2)[shown], atol=1e-4)
         assert ann["num_keypoints"] == shown.sum()
+        # Clearance: none outside the image; an occluded corner's own pixel is covered.
+        clearance = ann["corner_clearance_px"]
+        assert len(clearance) == 4
+        for c, v in zip(clearance, kp[:, 2], strict=True):
+            assert (c is None) if v == 0 else (c is None or c >= 0)
+            assert v != 1 or c <= 0.71
         # T_eth_object is the pose in the camera that rendered the image, error included.
         T_base_eth = np.array(im["camera"]["T_base_eth"])
         T_eth_base = se3.invert(T_base_eth)

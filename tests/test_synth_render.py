@@ -133,12 +133,11 @@ def test_occluded_and_outside_corners(cell, catalogue, guidance, renderer):
     scene.placed.append(Placed(plank, T_base_object, BLACK))
     view = renderer.render(scene, guidance, cell.T_base_eth, flat=True)
     T_eth_object = se3.compose(se3.invert(cell.T_base_eth), T_base_object)
-    assert corner_labels(guidance, T_eth_object, product, view.depth_mm).visibility.tolist() == [
-        1,
-        2,
-        2,
-        2,
-    ]
+    labels = corner_labels(guidance, T_eth_object, product, view.depth_mm)
+    assert labels.visibility.tolist() == [1, 2, 2, 2]
+    # The plank over TL: its pixel is covered (within half a pixel's diagonal); the
+    # others are clear of anything within the search radius.
+    assert labels.clearance_px[0] <= 0.71 and np.all(np.isinf(labels.clearance_px[1:]))
     # Far along the belt, so that two corners leave the image.
     T_far = unit_pose(cell, product, [1000.0, 0.0], 0.0)
     T_eth_far = se3.compose(se3.invert(cell.T_base_eth), T_far)
@@ -304,3 +303,20 @@ def test_a_window_of_the_pinhole_grid_is_a_whole_pixel_shift(guidance):
     assert LensMap(guidance).window(100, 50, 30, 20, at_least=(90, 80)).size_pinhole == (90, 80)
     with pytest.raises(ValueError, match="positive size"):
         lens.window(0, 0, 0, 10)
+
+
+def test_clearance_is_the_distance_to_the_nearest_occluder_pixel():
+    """A hand-built depth map: the plate at 1000 mm, something at 600 mm in columns
+    15-20 of rows 18-30, the belt (farther) elsewhere."""
+    from data_synth.scene import CLEARANCE_RADIUS_PX, _clearance_px
+
+    depth = np.full((60, 80), 1200.0)
+    depth[18:31, 15:21] = 600.0
+    assert _clearance_px(depth, np.array([10.3, 20.0]), 995.0) == pytest.approx(4.7)
+    # Diagonal: from (12, 14) to the block's corner pixel (15, 18).
+    assert _clearance_px(depth, np.array([12.0, 14.0]), 995.0) == pytest.approx(5.0)
+    assert _clearance_px(depth, np.array([16.0, 25.0]), 995.0) == 0.0
+    far = np.array([15.0 - CLEARANCE_RADIUS_PX - 1.0, 25.0])
+    assert _clearance_px(depth, far, 995.0) == np.inf
+    # Nearer than the corner by less than the tolerance: not over it.
+    assert _clearance_px(depth, np.array([10.3, 20.0]), 550.0) == np.inf
