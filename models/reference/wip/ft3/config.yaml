@@ -28,7 +28,7 @@ target:
   positives: around
   positive_weight: 2.0
 optim:
-  lr: 0.00025
+  lr: 0.000125
   batch: 8
   epochs: 60
   plateau_patience: 2
@@ -50,6 +50,6 @@ augment:
   - 1.0
   flip: false
 run:
-  out: runs/ft2
+  out: runs/ft3
   seed: 0
   threads: 2
