@@ -113,13 +113,12 @@ def make_record(synth: Synthesizer, index: int, out_dir: Path) -> dict:
             "area": round(float(w * h), 2),
             "iscrowd": 0,
             "T_eth_object": _round(sample.T_eth_object, 9),
-        }
-        if corners.clearance_px is not None:
-            # Distance to the nearest occluder pixel; null: none within the search radius
-            # (or the corner is outside the image).
-            record["annotation"]["corner_clearance_px"] = [
+            # Distance to the nearest occluder pixel; null: none within the search
+            # radius (or the corner is outside the image).
+            "corner_clearance_px": [
                 round(float(c), 2) if np.isfinite(c) else None for c in corners.clearance_px
-            ]
+            ],
+        }
     return record
 
 

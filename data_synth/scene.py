@@ -46,7 +46,7 @@ class Corners:
     uv_px: np.ndarray
     visibility: np.ndarray
     depth_mm: np.ndarray
-    clearance_px: np.ndarray | None = None
+    clearance_px: np.ndarray
 
 
 @dataclass

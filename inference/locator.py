@@ -224,6 +224,15 @@ def quad_problem(uv_px: np.ndarray) -> str:
     return ""
 
 
+def corner_offsets_px(
+    camera: Camera, T_eth_object: np.ndarray, product: Product, uv_px: np.ndarray
+) -> np.ndarray:
+    """(4,) image pixels from each corner uv_px (4, 2) (TL, TR, BR, BL, distorted) to
+    where the pose T_eth_object (4, 4) mm puts that top-plate corner in ``camera``."""
+    xyz = se3.transform_points(T_eth_object, product.top_plate_corners_mm)
+    return np.linalg.norm(camera.project(xyz) - uv_px, axis=1)
+
+
 def outline_fit_problem(
     fit: EdgeFit,
     corner_off_px: float,
@@ -459,10 +468,8 @@ class Locator:
         distance (working pixels), if it is more than ``stray_corner_sigma`` corner
         sigmas: a corner hidden by something peaks where the plate's edge meets that
         something, and the network sometimes finds it there (above the threshold)."""
-        corners = found.camera.project(
-            se3.transform_points(loc.poses["edges"].T_eth_object, product.top_plate_corners_mm)
-        )
-        off = np.linalg.norm(corners - loc.uv_px, axis=1) * found.r
+        off = corner_offsets_px(found.camera, loc.poses["edges"].T_eth_object, product, loc.uv_px)
+        off = off * found.r
         k = max(seen, key=lambda j: off[j])
         limit = self.config.stray_corner_sigma * self.config.corner_sigma_px
         return (k, float(off[k])) if off[k] > limit else None
@@ -512,10 +519,8 @@ class Locator:
         self, fit: EdgeFit, loc: Location, found: Found, product: Product, seen, sigma_px
     ) -> str:
         """Why an outline fit is not to be trusted, or "" (outline_fit_problem)."""
-        corners = found.camera.project(
-            se3.transform_points(fit.T_eth_object, product.top_plate_corners_mm)
-        )
-        off = float(np.median(np.linalg.norm(corners[seen] - loc.uv_px[seen], axis=1)))
+        offsets = corner_offsets_px(found.camera, fit.T_eth_object, product, loc.uv_px)
+        off = float(np.median(offsets[seen]))
         T_belt_object = se3.compose(se3.invert(self.T_eth_belt), fit.T_eth_object)
         return outline_fit_problem(
             fit, off, T_belt_object, product, found.r, sigma_px, self.config.height_tolerance_mm
