@@ -65,22 +65,8 @@ def _summary(rows: list[dict]) -> dict:
     }
 
 
-def locate_accuracy(
-    locator: Locator,
-    root: Path | str,
-    catalogue: Catalogue,
-    limit: int | None = None,
-    progress: bool = True,
-) -> dict:
-    """Locate every image of ``root`` (module docstring). Returns {"n_images",
-    "all_corners" (units with their four corners visible), "hidden_corner" (units with
-    one or more hidden), "no_unit" ({"n", "located"}: images without a unit where a unit
-    was located anyway), "ms_per_image" (median)}; each of the first two
-    {"n", "located" (share), "position_mm" and "angle_deg" ({median, p99, max} of the
-    chosen pose), "methods_used", "by_method", "reasons" (why not located)}.
-    limit: the first ``limit`` images only (None: all). One unit per image.
-    AccuracyError for a folder that is not such a set."""
-    root = Path(root)
+def _read_set(root: Path, limit: int | None) -> tuple[list[dict], dict[int, dict]]:
+    """The images of ``root`` (the first ``limit``) and its units by image id."""
     try:
         coco = json.loads((root / "annotations.json").read_text())
         images = coco["images"][:limit] if limit is not None else coco["images"]
@@ -91,10 +77,25 @@ def locate_accuracy(
             units[a["image_id"]] = a
     except (OSError, json.JSONDecodeError, KeyError, TypeError) as exc:
         raise AccuracyError(f"{root}: not a labelled set ({type(exc).__name__}: {exc})") from None
+    return images, units
+
+
+def _locate_set(
+    locator: Locator,
+    root: Path,
+    labelled: tuple[list[dict], dict[int, dict]],
+    catalogue: Catalogue,
+    progress: bool,
+) -> tuple[dict[str, list], list[bool], list[float], int]:
+    """Locate every image of ``root`` (labelled: _read_set's): (rows by group,
+    "all_corners" and "hidden_corner", each row {"located", "method", "errors",
+    "reason"}; whether each image without a unit was located; ms per image; the number
+    of images)."""
+    images, units = labelled
     products = list(catalogue.products)
     groups: dict[str, list] = {"all_corners": [], "hidden_corner": []}
     no_unit, ms = [], []
-    bar = Progress(len(images), "locate", unit="images") if progress else None
+    bar = Progress(len(images), f"locate {root.name}", unit="images") if progress else None
     for im in images:
         path = root / im["file_name"]
         image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
@@ -136,10 +137,61 @@ def locate_accuracy(
             bar.update()
     if bar:
         bar.close()
+    return groups, no_unit, ms, len(images)
+
+
+def _report(groups: dict[str, list], no_unit: list[bool], ms: list[float], n_images: int) -> dict:
     return {
-        "data": str(root),
-        "n_images": len(images),
+        "n_images": n_images,
         **{g: _summary(rows) for g, rows in groups.items()},
         "no_unit": {"n": len(no_unit), "located": int(sum(no_unit))},
         "ms_per_image": float(np.median(ms)) if ms else None,
     }
+
+
+def locate_accuracy(
+    locator: Locator,
+    root: Path | str,
+    catalogue: Catalogue,
+    limit: int | None = None,
+    progress: bool = True,
+) -> dict:
+    """Locate every image of ``root`` (module docstring). Returns {"data", "n_images",
+    "all_corners" (units with their four corners visible), "hidden_corner" (units with
+    one or more hidden), "no_unit" ({"n", "located"}: images without a unit where a unit
+    was located anyway), "ms_per_image" (median)}; each of the first two
+    {"n", "located" (share), "position_mm" and "angle_deg" ({median, p99, max} of the
+    chosen pose), "methods_used", "by_method", "reasons" (why not located)}.
+    limit: the first ``limit`` images only (None: all). One unit per image.
+    AccuracyError for a folder that is not such a set."""
+    root = Path(root)
+    found = _locate_set(locator, root, _read_set(root, limit), catalogue, progress)
+    return {"data": str(root), **_report(*found)}
+
+
+def pooled_accuracy(
+    locator: Locator,
+    roots: list[Path | str],
+    catalogue: Catalogue,
+    limit: int | None = None,
+    progress: bool = True,
+) -> dict:
+    """locate_accuracy of several sets, and of all their units together: {"sets": [each
+    set's result], "pooled": the same keys over every unit of every set, "data" the
+    list of folders}. A 99th percentile over a few dozen units is their worst; pooled
+    over sets rendered with different seeds, it is the pipeline's. limit: per set."""
+    roots = [Path(r) for r in roots]
+    labelled = [_read_set(root, limit) for root in roots]  # every folder read before any work
+    sets = []
+    every: dict[str, list] = {"all_corners": [], "hidden_corner": []}
+    no_units, ms_all, n_all = [], [], 0
+    for root, labels in zip(roots, labelled):
+        groups, no_unit, ms, n = _locate_set(locator, root, labels, catalogue, progress)
+        sets.append({"data": str(root), **_report(groups, no_unit, ms, n)})
+        for g, rows in groups.items():
+            every[g] += rows
+        no_units += no_unit
+        ms_all += ms
+        n_all += n
+    pooled = _report(every, no_units, ms_all, n_all)
+    return {"sets": sets, "pooled": {"data": [str(r) for r in roots], **pooled}}

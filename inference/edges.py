@@ -385,6 +385,7 @@ def refine_pose(
     steps: int = 2,
     smooth_px: float = 1.0,
     min_contrast: float = 0.02,
+    hidden_reach: float = HIDDEN_REACH,
 ) -> EdgeFit:
     """The pose T_eth_object (4, 4) moved to fit the top plate's outline in ``image``
     (module docstring).
@@ -397,7 +398,9 @@ def refine_pose(
     image 8, 4, 2 px, at the working resolution 2, 2); steps: Gauss-Newton steps per
     round. smooth_px: the Gaussian the image is smoothed with
     first. min_contrast: the least gradient (image units per pixel) that counts as an
-    edge. Raises PoseError when too little of the outline is found to fit.
+    edge. hidden_reach: how much of each edge (a fraction of its length) next to a corner
+    not found is left out (clear_of). Raises PoseError when too little of the outline is
+    found to fit.
     """
     view = EdgeView(image, K, dist, np.eye(4), corners_uv_px)
     return refine_pose_views(
@@ -410,6 +413,7 @@ def refine_pose(
         steps,
         smooth_px,
         min_contrast,
+        hidden_reach,
     )
 
 
@@ -440,6 +444,7 @@ def refine_pose_views(
     steps: int = 2,
     smooth_px: float = 1.0,
     min_contrast: float = 0.02,
+    hidden_reach: float = HIDDEN_REACH,
 ) -> EdgeFit:
     """refine_pose over several cameras at once: one 6-DoF pose T_ref_object (4, 4) of
     the reference frame (EdgeView.T_cam_ref) fitted to the outline every camera sees,
@@ -469,7 +474,7 @@ def refine_pose_views(
             seen = np.all(np.isfinite(c), axis=1)
             if seen.any():
                 prior = (product.top_plate_corners_mm[seen], c[seen])
-            edges = clear_of(edges, product.top_plate_corners_mm[~seen], HIDDEN_REACH)
+            edges = clear_of(edges, product.top_plate_corners_mm[~seen], hidden_reach)
         # Only the plate's surroundings are smoothed and searched.
         T_cam = T_cam_ref @ T
         outline = np.concatenate([silhouette(T_cam, e.xyz_mm, e.normal, r)[0] for e in edges])

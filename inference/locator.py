@@ -15,7 +15,9 @@ outline in the image itself, at its own resolution (inference.edges) -> targets
 
 Nothing is sent when the unit is not certain: too few corners, a quadrilateral that is
 not convex or not in TL, TR, BR, BL order, a corner found off the outline with too few
-others to go on without it, a unit that is not seated flat, or a top plate whose size
+others to go on without it, a pose from three corners that moves when more of the
+edges next to the missing one are left out, a unit that is not seated flat, or a top
+plate whose size
 does not match the product type give ``located = False`` and a ``reason`` that names
 what is wrong.
 """
@@ -32,7 +34,7 @@ import numpy as np
 from pydantic import Field
 
 from inference.decode import THRESHOLD, decode
-from inference.edges import EdgeFit, refine_pose
+from inference.edges import HIDDEN_REACH, EdgeFit, refine_pose
 from inference.pose import (
     PoseError,
     PoseEstimate,
@@ -77,6 +79,8 @@ class LocateConfig(Strict):
     height_tolerance_mm: Annotated[float, Field(gt=0)] = 10.0
     min_corners: Annotated[int, Field(ge=2, le=4)] = 3
     stray_corner_sigma: Annotated[float, Field(gt=0)] = 4.0
+    recheck_reach: Annotated[float, Field(gt=HIDDEN_REACH, lt=1)] = 0.5
+    recheck_mm: Annotated[float, Field(ge=0)] = 3.0
 
 
 def load_locate_config(path: Path | str = CONFIG_DIR / "locate.yaml") -> tuple[LocateConfig, Path]:
@@ -171,6 +175,9 @@ class Location:
     timing_ms: dict[str, float] = field(default_factory=dict)
     #: Corners found but set aside: name -> working pixels from the outline's corner.
     set_aside_px: dict[str, float] = field(default_factory=dict)
+    #: With a corner not found: how far (mm) the plate's corners moved when the outline
+    #: was fitted again with more of the edges next to it left out (Locator._recheck).
+    recheck_mm: float | None = None
 
     def to_json(self) -> dict:
         """The result as plain JSON types (README: the locate schema)."""
@@ -204,6 +211,7 @@ class Location:
             "tilt_deg": self.tilt_deg,
             "plate_size_mm": None if self.plate_size_mm is None else self.plate_size_mm.tolist(),
             "size_error_mm": self.size_error_mm,
+            "recheck_mm": self.recheck_mm,
             "poses": poses,
             "targets": self.targets,
             "timing_ms": self.timing_ms,
@@ -231,6 +239,14 @@ def corner_offsets_px(
     where the pose T_eth_object (4, 4) mm puts that top-plate corner in ``camera``."""
     xyz = se3.transform_points(T_eth_object, product.top_plate_corners_mm)
     return np.linalg.norm(camera.project(xyz) - uv_px, axis=1)
+
+
+def corner_shift_mm(T_a: np.ndarray, T_b: np.ndarray, xyz_object_mm: np.ndarray) -> float:
+    """How far (mm) the points xyz_object_mm (N, 3), object frame, lie apart at the poses
+    T_a and T_b (4, 4) of the object in one frame: the largest of their distances."""
+    a = se3.transform_points(T_a, xyz_object_mm)
+    b = se3.transform_points(T_b, xyz_object_mm)
+    return float(np.max(np.linalg.norm(a - b, axis=1)))
 
 
 def outline_fit_problem(
@@ -410,6 +426,10 @@ class Locator:
                     loc.poses.clear()
                     self._pose(loc, found, product)
                     return
+            if "edges" in loc.poses and len(seen) < 4 and cfg.recheck_mm > 0:
+                if problem := self._recheck(loc, found, product, seen, sigma):
+                    loc.reason = problem
+                    return
             six_dof = loc.poses.get("edges") or loc.poses.get("pnp")
             if six_dof is not None:
                 loc.tilt_deg = float(np.degrees(tilt_rad(six_dof.T_eth_object, self.T_eth_belt)))
@@ -485,21 +505,9 @@ class Locator:
     ) -> str:
         """Refine the PnP pose (the plane pose with fewer corners) against the top
         plate's outline in the image (inference.edges): loc.poses["edges"], or why not."""
-        start = loc.poses.get("pnp") or loc.poses["plane"]
         camera = found.camera
-        prior = np.full((4, 2), np.nan)
-        prior[seen] = loc.uv_px[seen]
         try:
-            fit = refine_pose(
-                found.grey,
-                camera.K,
-                camera.dist,
-                product,
-                start.T_eth_object,
-                prior,
-                corner_sigma_px=sigma_px,
-                search_px=self.config.outline_search_px / found.r,
-            )
+            fit = self._refine(loc, found, product, seen, sigma_px, HIDDEN_REACH)
         except PoseError as exc:
             return str(exc)
         if problem := self._outline_problem(fit, loc, found, product, seen, sigma_px):
@@ -513,6 +521,56 @@ class Locator:
             fit.cov_delta,
             outline={"points": fit.points, "rms_px": fit.rms_px},
         )
+        return ""
+
+    def _refine(
+        self,
+        loc: Location,
+        found: Found,
+        product: Product,
+        seen: list[int],
+        sigma_px: float,
+        hidden_reach: float,
+    ) -> EdgeFit:
+        """inference.edges.refine_pose from the PnP pose (the plane pose with fewer
+        corners), the corners seen as its prior; PoseError when it cannot fit."""
+        start = loc.poses.get("pnp") or loc.poses["plane"]
+        prior = np.full((4, 2), np.nan)
+        prior[seen] = loc.uv_px[seen]
+        camera = found.camera
+        return refine_pose(
+            found.grey,
+            camera.K,
+            camera.dist,
+            product,
+            start.T_eth_object,
+            prior,
+            corner_sigma_px=sigma_px,
+            search_px=self.config.outline_search_px / found.r,
+            hidden_reach=hidden_reach,
+        )
+
+    def _recheck(
+        self, loc: Location, found: Found, product: Product, seen: list[int], sigma_px: float
+    ) -> str:
+        """With a corner not found, the outline fitted again with more of the edges next
+        to it left out (recheck_reach): whatever hides the corner may lie over those
+        edges too, and then the first fit leans on it and the two fits disagree. Sets
+        loc.recheck_mm; why the pose is not to be trusted, or ""."""
+        cfg = self.config
+        names = ", ".join(CORNER_NAMES[k] for k in range(4) if k not in seen)
+        left_out = f"with more of the edges next to {names} left out"
+        try:
+            fit = self._refine(loc, found, product, seen, sigma_px, cfg.recheck_reach)
+        except PoseError as exc:
+            return f"unsure: {left_out}, the outline does not fit ({exc})"
+        corners = product.top_plate_corners_mm
+        loc.recheck_mm = corner_shift_mm(loc.poses["edges"].T_eth_object, fit.T_eth_object, corners)
+        if loc.recheck_mm > cfg.recheck_mm:
+            return (
+                f"unsure: {left_out}, the plate's corners move {loc.recheck_mm:.1f} mm "
+                f"(limit {cfg.recheck_mm:g})"
+            )
         return ""
 
     def _outline_problem(

@@ -389,7 +389,12 @@ def build_parser() -> argparse.ArgumentParser:
         "locate-eval", help="the locate pipeline's poses on a labelled synthetic set vs the truth"
     )
     le.add_argument(
-        "--data", type=Path, required=True, metavar="DIR", help="mixline synth's output"
+        "--data",
+        type=Path,
+        nargs="+",
+        required=True,
+        metavar="DIR",
+        help="mixline synth's output; several: each set and all of them pooled",
     )
     le.add_argument("--model", type=Path, help="ONNX or checkpoint (default: locate.yaml's)")
     le.add_argument(
@@ -844,7 +849,7 @@ def _locate_views(args, cell: Cell, config, model, products, named: list[str]) -
 
 
 def cmd_locate_eval(args: argparse.Namespace, cell: Cell, catalogue: Catalogue) -> dict:
-    from inference.accuracy import AccuracyError, locate_accuracy
+    from inference.accuracy import AccuracyError, locate_accuracy, pooled_accuracy
     from inference.locator import LocateInputError, Locator, load_locate_config
     from mixline.fileio import atomic_write_text
     from train.evaluate import load_runner
@@ -854,10 +859,11 @@ def cmd_locate_eval(args: argparse.Namespace, cell: Cell, catalogue: Catalogue) 
     config, model = load_locate_config(args.config)
     locator = Locator(cell, load_runner(args.model or model, threads=config.threads), config)
     try:
-        out = {
-            "model": str(args.model or model),
-            **locate_accuracy(locator, args.data, catalogue, limit=args.limit),
-        }
+        if len(args.data) == 1:
+            result = locate_accuracy(locator, args.data[0], catalogue, limit=args.limit)
+        else:
+            result = pooled_accuracy(locator, args.data, catalogue, limit=args.limit)
+        out = {"model": str(args.model or model), **result}
     except (AccuracyError, LocateInputError) as exc:
         raise UsageError(str(exc)) from None
     if args.json:

@@ -8,11 +8,12 @@ import pytest
 from plate_image import render_plate
 from test_locator import PeaksAt
 
-from inference.accuracy import AccuracyError, locate_accuracy
+from inference.accuracy import AccuracyError, locate_accuracy, pooled_accuracy
 from inference.locator import Locator
 from mixline import se3
 from mixline.camera import scaled_camera
 from mixline.cell import Cell, T_belt_object_on_belt
+from mixline.cli import main
 from mixline.config import load_catalogue
 
 CELL = Cell.load()
@@ -98,3 +99,46 @@ def test_a_folder_without_poses_or_with_unknown_types_is_refused(tmp_path):
     (root / "annotations.json").write_text(json.dumps(coco))
     with pytest.raises(AccuracyError, match="has no T_eth_object"):
         locate_accuracy(locator, root, CATALOGUE, progress=False)
+
+
+def test_sets_are_reported_each_and_pooled(tmp_path):
+    """Two sets of one unit each (and an empty image in the second): each set's figures
+    are its own unit's, the pooled ones are over both: n adds up, the worst is the
+    worse set's, the median of two the mean of the two."""
+    T = se3.compose(T_ETH_BELT, T_belt_object_on_belt(LARGE, np.array([20.0, -20.0]), 0.5))
+    a = _folder(tmp_path / "a", [(T, None)])
+    b = _folder(tmp_path / "b", [(T, None), None])
+    uv = WORK.project(se3.transform_points(T, LARGE.top_plate_corners_mm))
+    off = np.array([[0.5, -0.4], [-0.5, 0.3], [0.4, 0.5], [-0.3, -0.5]])
+    net = Scripted([uv, uv + off, [None] * 4])
+    out = pooled_accuracy(Locator(CELL, net), [a, b], CATALOGUE, progress=False)
+    assert net.per_image == [] and [s["data"] for s in out["sets"]] == [str(a), str(b)]
+    one, two = (s["all_corners"]["position_mm"]["max"] for s in out["sets"])
+    assert one != two
+    pooled = out["pooled"]
+    assert pooled["data"] == [str(a), str(b)] and pooled["n_images"] == 3
+    assert pooled["all_corners"]["n"] == 2 and pooled["all_corners"]["located"] == 1.0
+    assert pooled["all_corners"]["position_mm"]["max"] == max(one, two)
+    assert pooled["all_corners"]["position_mm"]["median"] == pytest.approx((one + two) / 2)
+    assert pooled["hidden_corner"]["n"] == 0 and pooled["hidden_corner"]["located"] is None
+    assert pooled["no_unit"] == {"n": 1, "located": 0}
+    assert out["sets"][0]["no_unit"] == {"n": 0, "located": 0}
+
+
+def test_the_cli_takes_several_folders(capsys, tmp_path):
+    """mixline locate-eval --data A B: each set and the two pooled, with the bundled
+    model; a folder that is not a set is a one-line error."""
+    T = se3.compose(T_ETH_BELT, T_belt_object_on_belt(LARGE, np.array([20.0, -20.0]), 0.5))
+    a = _folder(tmp_path / "a", [(T, None)])
+    b = _folder(tmp_path / "b", [None])
+    out_json = tmp_path / "out.json"
+    code = main(["locate-eval", "--data", str(a), str(b), "--json", str(out_json)])
+    _, err = capsys.readouterr()
+    assert code == 0, err
+    out = json.loads(out_json.read_text())
+    assert [s["data"] for s in out["sets"]] == [str(a), str(b)]
+    assert out["pooled"]["n_images"] == 2 and out["pooled"]["all_corners"]["n"] == 1
+    assert out["pooled"]["no_unit"]["n"] == 1 and out["sets"][1]["all_corners"]["n"] == 0
+    code = main(["locate-eval", "--data", str(a), str(tmp_path / "none")])
+    _, err = capsys.readouterr()
+    assert code == 2 and len(err.strip().splitlines()) == 1 and "not a labelled set" in err

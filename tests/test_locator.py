@@ -1,6 +1,7 @@
 """The locate pipeline around the network: input checks, coordinate mapping, checks,
 pose choice and targets, with a stand-in network whose peaks are placed by hand."""
 
+import cv2
 import numpy as np
 import pytest
 from plate_image import render_plate
@@ -10,6 +11,7 @@ from inference.locator import (
     LocateInputError,
     Locator,
     as_grey,
+    corner_shift_mm,
     image_camera,
     quad_problem,
 )
@@ -267,3 +269,62 @@ def test_a_corner_off_the_outline_is_set_aside():
     assert three.reason.startswith("BL is 3.") and three.reason.endswith(
         "px from the outline's corner, and without it 2 corners are too few"
     )
+
+
+def _bulge(image, a_px, b_px, inside_px, width_px, value=0.8):
+    """image with a strip of plate grey ``width_px`` wide just outside the edge from
+    a_px to b_px (working pixels, a the hidden corner), over 25-50 % of its length from
+    a: what an occluder's side next to a hidden corner looks like to the edge search."""
+    along = (b_px - a_px) / np.linalg.norm(b_px - a_px)
+    length = np.linalg.norm(b_px - a_px)
+    out = np.array([along[1], -along[0]])
+    if np.dot(out, a_px - inside_px) < 0:
+        out = -out
+    p0, p1 = a_px + 0.25 * length * along, a_px + 0.5 * length * along
+    strip = np.array([p0 - out, p1 - out, p1 + width_px * out, p0 + width_px * out])
+    mask = np.zeros(image.shape, np.uint8)
+    cv2.fillConvexPoly(mask, np.round(strip * 16).astype(np.int32), 1, cv2.LINE_AA, 4)
+    return np.where(mask > 0, value, image).astype(np.float32)
+
+
+def test_a_pose_that_leans_on_the_edges_next_to_a_hidden_corner_is_refused():
+    """BL not found, and a false edge 4 px outside the front and left edges over 25-50 %
+    of their length from BL (the part the pose's own fit keeps, the recheck leaves
+    out): the pose leans on it, 3.7 mm off at the plate's corners; fitted again
+    without it, the plate's corners move by as much, over the 3 mm limit: no targets.
+    On the clean image the two fits agree; with four corners there is no recheck."""
+    T = _unit(xy=(20.0, -20.0), yaw_deg=28.0)
+    clean = render_plate(LARGE, T, WORK.K, WORK.dist, (WORK.width_px, WORK.height_px))
+    uv = _seen(T)
+    image = _bulge(clean, uv[3], uv[2], uv.mean(0), 4.0)
+    image = _bulge(image, uv[3], uv[0], uv.mean(0), 4.0)
+    image = (cv2.GaussianBlur(image, (0, 0), 0.7) * 255).round().astype(np.uint8)
+    peaks = list(uv)
+    peaks[3] = None
+    corners = LARGE.top_plate_corners_mm
+    unchecked = Locator(CELL, PeaksAt(peaks), LocateConfig(recheck_mm=0.0)).locate(image, LARGE)
+    assert unchecked.located and unchecked.recheck_mm is None
+    leaning_mm = corner_shift_mm(unchecked.T_eth_object, T, corners)
+    assert leaning_mm > 3.3, leaning_mm
+    loc = Locator(CELL, PeaksAt(peaks)).locate(image, LARGE)
+    assert not loc.located and loc.targets == [] and loc.T_eth_object is None
+    assert abs(loc.recheck_mm - leaning_mm) < 0.3, (loc.recheck_mm, leaning_mm)
+    assert loc.reason == (
+        "unsure: with more of the edges next to BL left out, the plate's corners move "
+        f"{loc.recheck_mm:.1f} mm (limit 3)"
+    )
+    assert loc.to_json()["recheck_mm"] == loc.recheck_mm
+    clean8 = (clean * 255).round().astype(np.uint8)
+    fine = Locator(CELL, PeaksAt(peaks)).locate(clean8, LARGE)
+    assert fine.located and fine.recheck_mm < 0.05 and fine.reason == "from 3 corners (BL not found)"
+    four = Locator(CELL, PeaksAt(uv)).locate(clean8, LARGE)
+    assert four.located and four.recheck_mm is None
+
+
+def test_corner_shift_is_the_largest_distance():
+    """Two poses a pure 10 mm shift and a 90 deg turn apart: worked by hand."""
+    pts = np.array([[0.0, 0.0, 0.0], [100.0, 0.0, 0.0]])
+    shifted = se3.translation([0.0, 10.0, 0.0])
+    assert corner_shift_mm(np.eye(4), shifted, pts) == pytest.approx(10.0)
+    turned = se3.make_T(se3.Rz(np.pi / 2), [0, 0, 0])  # (100, 0, 0) -> (0, 100, 0)
+    assert corner_shift_mm(np.eye(4), turned, pts) == pytest.approx(100.0 * np.sqrt(2))
