@@ -29,12 +29,11 @@ min_corners: 3
 # would leave fewer than min_corners, no targets. Such a corner is mostly one hidden
 # by something: the network then peaks where the plate's edge meets the occluder.
 stray_corner_sigma: 4.0
-# With a corner not found, the outline is fitted again with more of the edges next to
-# it left out (recheck_reach of each edge's length, against 25 % in the pose's own
-# fit); if the plate's corners move by more than recheck_mm between the two fits,
-# whatever hides the corner also lies over those edges and the pose leans on it:
-# no targets (0: no recheck). On seeds 4-7 (README) it refused 3 units, among them the
-# two worst with a corner hidden (6.4 mm and 0.81 deg, 2.1 mm and 0.79 deg off), and
-# none whose four corners are visible.
+# With a corner not found, the outline is fitted again with more of the two edges that
+# meet there left out (recheck_reach of each one's length, measured along it, against 25 %
+# in the pose's own fit); if the plate's corners move by more than recheck_mm between the
+# two fits, whatever hides the corner also lies over those edges and the pose leans on
+# it: no targets (0: no recheck). On the five held-out sets (README) it refused 4 units,
+# the worst with a corner hidden among them (6.4 mm and 0.81 deg off).
 recheck_reach: 0.5
 recheck_mm: 3.0

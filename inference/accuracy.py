@@ -62,11 +62,18 @@ def _summary(rows: list[dict]) -> dict:
             for m, e in sorted(by_method.items())
         },
         "reasons": dict(Counter(r["reason"] for r in rows if not r["located"]).most_common(8)),
+        # With a corner not found: how far the second outline fit moved the plate's corners.
+        "recheck_mm": _stats([r["recheck_mm"] for r in rows if r.get("recheck_mm") is not None]),
     }
 
 
-def _read_set(root: Path, limit: int | None) -> tuple[list[dict], dict[int, dict]]:
-    """The images of ``root`` (the first ``limit``) and its units by image id."""
+def _read_set(
+    root: Path, catalogue: Catalogue, limit: int | None
+) -> tuple[list[dict], dict[int, dict]]:
+    """The images of ``root`` (its COCO "images", the first ``limit``) and its units by
+    image id (COCO "annotations"), checked: one unit per image, each with a pose,
+    keypoints and a type of the catalogue, and every image file there. AccuracyError
+    otherwise."""
     try:
         coco = json.loads((root / "annotations.json").read_text())
         images = coco["images"][:limit] if limit is not None else coco["images"]
@@ -75,8 +82,27 @@ def _read_set(root: Path, limit: int | None) -> tuple[list[dict], dict[int, dict
             if a["image_id"] in units:
                 raise AccuracyError(f"{root}: image {a['image_id']} has two units (one expected)")
             units[a["image_id"]] = a
+        files = [root / im["file_name"] for im in images]
+        ids = [im["id"] for im in images]
     except (OSError, json.JSONDecodeError, KeyError, TypeError) as exc:
         raise AccuracyError(f"{root}: not a labelled set ({type(exc).__name__}: {exc})") from None
+    for i in ids:
+        unit = units.get(i)
+        if unit is None:
+            continue
+        missing = {"T_eth_object", "keypoints", "product"} - set(unit)
+        if missing:
+            raise AccuracyError(
+                f"{root}: image {i}'s unit has no {', '.join(sorted(missing))} "
+                "(not mixline synth's?)"
+            )
+        if unit["product"] not in catalogue.names:
+            raise AccuracyError(
+                f"{root}: image {i} shows {unit['product']!r}, not in the catalogue"
+            )
+    absent = [f for f in files if not f.is_file()]
+    if absent:
+        raise AccuracyError(f"{absent[0]}: no such image ({len(absent)} of {len(files)} missing)")
     return images, units
 
 
@@ -106,16 +132,6 @@ def _locate_set(
             loc = locator.locate_any(image, products)
             no_unit.append(loc.located)
         else:
-            missing = {"T_eth_object", "keypoints", "product"} - set(unit)
-            if missing:
-                raise AccuracyError(
-                    f"{root}: image {im['id']}'s unit has no {', '.join(sorted(missing))} "
-                    "(not mixline synth's?)"
-                )
-            if unit["product"] not in catalogue.names:
-                raise AccuracyError(
-                    f"{root}: image {im['id']} shows {unit['product']!r}, not in the catalogue"
-                )
             loc = locator.locate(image, catalogue.get(unit["product"]))
             truth = np.asarray(unit["T_eth_object"], float)
             errors = {}
@@ -130,6 +146,7 @@ def _locate_set(
                     "method": loc.pose_method,
                     "errors": errors,
                     "reason": loc.reason,
+                    "recheck_mm": loc.recheck_mm,
                 }
             )
         ms.append(loc.timing_ms["total"])
@@ -141,6 +158,7 @@ def _locate_set(
 
 
 def _report(groups: dict[str, list], no_unit: list[bool], ms: list[float], n_images: int) -> dict:
+    """_locate_set's output as the report's keys (locate_accuracy)."""
     return {
         "n_images": n_images,
         **{g: _summary(rows) for g, rows in groups.items()},
@@ -165,7 +183,7 @@ def locate_accuracy(
     limit: the first ``limit`` images only (None: all). One unit per image.
     AccuracyError for a folder that is not such a set."""
     root = Path(root)
-    found = _locate_set(locator, root, _read_set(root, limit), catalogue, progress)
+    found = _locate_set(locator, root, _read_set(root, catalogue, limit), catalogue, progress)
     return {"data": str(root), **_report(*found)}
 
 
@@ -181,11 +199,14 @@ def pooled_accuracy(
     list of folders}. A 99th percentile over a few dozen units is their worst; pooled
     over sets rendered with different seeds, it is the pipeline's. limit: per set."""
     roots = [Path(r) for r in roots]
-    labelled = [_read_set(root, limit) for root in roots]  # every folder read before any work
+    twice = [r for k, r in enumerate(roots) if r.resolve() in {q.resolve() for q in roots[:k]}]
+    if twice:
+        raise AccuracyError(f"{twice[0]}: given twice (its units would count twice)")
+    labelled = [_read_set(root, catalogue, limit) for root in roots]  # all before any work
     sets = []
     every: dict[str, list] = {"all_corners": [], "hidden_corner": []}
     no_units, ms_all, n_all = [], [], 0
-    for root, labels in zip(roots, labelled):
+    for root, labels in zip(roots, labelled, strict=True):
         groups, no_unit, ms, n = _locate_set(locator, root, labels, catalogue, progress)
         sets.append({"data": str(root), **_report(groups, no_unit, ms, n)})
         for g, rows in groups.items():

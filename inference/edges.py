@@ -57,8 +57,8 @@ Z_UP = np.array([0.0, 0.0, 1.0])
 HUBER_K = 1.5
 #: The residual scale is never taken below this (px): exact edges would weigh too much.
 MIN_SCALE_PX = 0.05
-#: Near a corner not found, this much of each edge (a fraction of its length) is not
-#: used (clear_of).
+#: Near a corner not found, this much of each of the two edges that end there (a
+#: fraction of its length) is not used (clear_of).
 HIDDEN_REACH = 0.25
 #: The offset one whole edge shares (1 sigma, mm on the plate), as the fit models it:
 #: where the bend's shading puts the edge (on rendered units, tenths of a mm, edge to
@@ -83,15 +83,21 @@ class PlateEdge:
 
 
 def clear_of(edges: list[PlateEdge], corners_mm: np.ndarray, reach: float) -> list[PlateEdge]:
-    """The edges without their points within ``reach`` (a fraction of each edge's
-    length) of any of corners_mm (M, 3), object frame: a corner the network did not
-    find is hidden by something, which is likely to lie over the edges next to it."""
+    """The edges without their points within ``reach`` (a fraction of the edge's length,
+    measured along it) of any of corners_mm (M, 3), object frame, that the edge ends at:
+    a corner the network did not find is hidden by something, which is likely to lie
+    over the two edges that meet there. The other two edges keep all their points."""
     out = []
     for e in edges:
-        length = float(np.linalg.norm(e.xyz_mm[-1] - e.xyz_mm[0]))
+        start = e.xyz_mm[0]
+        length = float(np.linalg.norm(e.xyz_mm[-1] - start))
+        along = (e.xyz_mm[-1] - start) / length
         keep = np.ones(len(e.xyz_mm), bool)
         for c in np.asarray(corners_mm, float).reshape(-1, 3):
-            keep &= np.linalg.norm(e.xyz_mm - c, axis=1) > reach * length
+            off_line = (c - start) - np.dot(c - start, along) * along
+            if np.linalg.norm(off_line) > 1e-6 * length:  # not an end of this edge
+                continue
+            keep &= np.abs((e.xyz_mm - c) @ along) > reach * length
         out.append(PlateEdge(e.name, e.xyz_mm[keep], e.normal))
     return out
 

@@ -426,10 +426,6 @@ class Locator:
                     loc.poses.clear()
                     self._pose(loc, found, product)
                     return
-            if "edges" in loc.poses and len(seen) < 4 and cfg.recheck_mm > 0:
-                if problem := self._recheck(loc, found, product, seen, sigma):
-                    loc.reason = problem
-                    return
             six_dof = loc.poses.get("edges") or loc.poses.get("pnp")
             if six_dof is not None:
                 loc.tilt_deg = float(np.degrees(tilt_rad(six_dof.T_eth_object, self.T_eth_belt)))
@@ -457,6 +453,11 @@ class Locator:
                     "another type or a wrong label?"
                 )
                 return
+            # Last: a tilted unit or a wrong type is told as such, not as unsure.
+            if "edges" in loc.poses and len(seen) < 4 and cfg.recheck_mm > 0:
+                if problem := self._recheck(loc, found, product, seen, sigma):
+                    loc.reason = problem
+                    return
         except PoseError as exc:
             loc.reason = str(exc)
             return

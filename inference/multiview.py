@@ -24,7 +24,9 @@ The joint fit of the corners then starts the outline fit over every camera at on
 (inference.edges.refine_pose_views: the 6-DoF pose in the robot base against the top
 plate's outline in each image, each camera's part of it), as the one-camera pipeline
 refines its corners' pose; its checks are those of one camera, and the fit's own
-covariance must hold the plate's turn (max_turn_sigma_deg).
+covariance must hold the plate's turn (max_turn_sigma_deg). Not yet the one camera's
+recheck of a pose from three corners (inference.locator, recheck_mm): the joint fit
+from three corners goes unchecked that way.
 
 Frames and units: mm, rad; T_a_b is frame b in frame a (4, 4); uv in pixels.
 """

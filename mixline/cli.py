@@ -401,7 +401,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--config", type=Path, default=CONFIG_DIR / "locate.yaml", help="locate config (YAML)"
     )
     le.add_argument("--json", type=Path, metavar="OUT", help="also write the results here")
-    le.add_argument("--limit", type=int, help="only the first N images")
+    le.add_argument("--limit", type=int, help="only the first N images (of each folder)")
     se = sub.add_parser(
         "seam-eval",
         help="units rendered under every guidance camera, located by the joint fit vs the truth",

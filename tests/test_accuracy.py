@@ -99,6 +99,12 @@ def test_a_folder_without_poses_or_with_unknown_types_is_refused(tmp_path):
     (root / "annotations.json").write_text(json.dumps(coco))
     with pytest.raises(AccuracyError, match="has no T_eth_object"):
         locate_accuracy(locator, root, CATALOGUE, progress=False)
+    coco["annotations"][0]["T_eth_object"] = T.tolist()
+    coco["annotations"][0]["product"] = LARGE.name
+    (root / "annotations.json").write_text(json.dumps(coco))
+    (root / coco["images"][0]["file_name"]).unlink()
+    with pytest.raises(AccuracyError, match=r"000000.png: no such image \(1 of 1 missing\)"):
+        locate_accuracy(locator, root, CATALOGUE, progress=False)
 
 
 def test_sets_are_reported_each_and_pooled(tmp_path):
@@ -139,6 +145,16 @@ def test_the_cli_takes_several_folders(capsys, tmp_path):
     assert [s["data"] for s in out["sets"]] == [str(a), str(b)]
     assert out["pooled"]["n_images"] == 2 and out["pooled"]["all_corners"]["n"] == 1
     assert out["pooled"]["no_unit"]["n"] == 1 and out["sets"][1]["all_corners"]["n"] == 0
-    code = main(["locate-eval", "--data", str(a), str(tmp_path / "none")])
-    _, err = capsys.readouterr()
-    assert code == 2 and len(err.strip().splitlines()) == 1 and "not a labelled set" in err
+    # Every folder is checked before any is located: one line, no progress bar before it.
+    wrong = _folder(tmp_path / "wrong", [(T, None)])
+    coco = json.loads((wrong / "annotations.json").read_text())
+    coco["annotations"][0]["product"] = "huge-2000"
+    (wrong / "annotations.json").write_text(json.dumps(coco))
+    for second, words in (
+        (tmp_path / "none", "not a labelled set"),
+        (wrong, "'huge-2000', not in the catalogue"),
+        (a, "given twice"),
+    ):
+        code = main(["locate-eval", "--data", str(a), str(second)])
+        _, err = capsys.readouterr()
+        assert code == 2 and len(err.strip().splitlines()) == 1 and words in err, err

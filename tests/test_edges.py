@@ -73,6 +73,13 @@ def test_edges_near_a_hidden_corner_are_left_out():
     )
     assert len(cleared["back"]) == len(edges[0].xyz_mm)
     assert len(cleared["left"]) == len(edges[3].xyz_mm)
+    # Half of each: the back edge lies within W / 2 of BR near TR (D < W / 2), but it does
+    # not end at BR and keeps all its points.
+    half = {e.name: e.xyz_mm for e in clear_of(edges, br[None], 0.5)}
+    assert np.all(half["front"][:, 0] < 0.5 * W) and half["front"][:, 0].max() >= 0.5 * W - 5
+    assert np.all(half["right"][:, 1] > 0.5 * D) and half["right"][:, 1].min() <= 0.5 * D + 5
+    assert len(half["back"]) == len(edges[0].xyz_mm) and D < 0.5 * W
+    assert len(half["left"]) == len(edges[3].xyz_mm)
     none_hidden = clear_of(edges, np.zeros((0, 3)), 0.25)
     assert [len(e.xyz_mm) for e in none_hidden] == [len(e.xyz_mm) for e in edges]
 

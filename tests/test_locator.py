@@ -249,6 +249,7 @@ def test_a_corner_off_the_outline_is_set_aside():
     assert loc.located and loc.pose_method == "edges" and "pnp" not in loc.poses
     assert loc.reason.startswith("from 3 corners (BL set aside, ")
     assert set(loc.set_aside_px) == {"BL"} and 3.0 < loc.set_aside_px["BL"] < 5.0
+    assert loc.recheck_mm is not None and loc.recheck_mm < 0.05  # from three: rechecked
     corners = {c["name"]: c for c in loc.to_json()["corners"]}
     assert corners["BL"]["set_aside"] and not corners["BL"]["found"]
     assert not corners["TL"]["set_aside"] and corners["TL"]["found"]
@@ -314,9 +315,14 @@ def test_a_pose_that_leans_on_the_edges_next_to_a_hidden_corner_is_refused():
         f"{loc.recheck_mm:.1f} mm (limit 3)"
     )
     assert loc.to_json()["recheck_mm"] == loc.recheck_mm
+    edges = Locator(CELL, PeaksAt(peaks), LocateConfig(pose="edges")).locate(image, LARGE)
+    assert not edges.located and edges.reason == loc.reason
+    plane = Locator(CELL, PeaksAt(peaks), LocateConfig(pose="plane")).locate(image, LARGE)
+    assert plane.located and plane.recheck_mm is None  # the corners' pose has no outline
     clean8 = (clean * 255).round().astype(np.uint8)
     fine = Locator(CELL, PeaksAt(peaks)).locate(clean8, LARGE)
-    assert fine.located and fine.recheck_mm < 0.05 and fine.reason == "from 3 corners (BL not found)"
+    assert fine.located and fine.recheck_mm < 0.05
+    assert fine.reason == "from 3 corners (BL not found)"
     four = Locator(CELL, PeaksAt(uv)).locate(clean8, LARGE)
     assert four.located and four.recheck_mm is None
 
