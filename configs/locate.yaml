@@ -33,7 +33,7 @@ stray_corner_sigma: 4.0
 # meet there left out (recheck_reach of each one's length, measured along it, against 25 %
 # in the pose's own fit); if the plate's corners move by more than recheck_mm between the
 # two fits, whatever hides the corner also lies over those edges and the pose leans on
-# it: no targets (0: no recheck). On the five held-out sets (README) it refused 4 units,
+# it: no targets (0: no recheck). On six held-out sets (README) it refused 4 units,
 # the worst with a corner hidden among them (6.4 mm and 0.81 deg off).
 recheck_reach: 0.5
 recheck_mm: 3.0
