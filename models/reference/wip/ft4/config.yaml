@@ -26,7 +26,7 @@ target:
   sigma_cells: 3.0
   offset_weight: 1.0
   positives: around
-  positive_weight: 2.0
+  positive_weight: 3.0
 optim:
   lr: 0.000125
   batch: 8
@@ -50,6 +50,6 @@ augment:
   - 1.0
   flip: false
 run:
-  out: runs/ft3
+  out: runs/ft4
   seed: 0
   threads: 2
