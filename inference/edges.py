@@ -82,22 +82,27 @@ class PlateEdge:
     normal: np.ndarray
 
 
-def clear_of(edges: list[PlateEdge], corners_mm: np.ndarray, reach: float) -> list[PlateEdge]:
+def clear_of(
+    edges: list[PlateEdge], corners_mm: np.ndarray, reach: float | np.ndarray
+) -> list[PlateEdge]:
     """The edges without their points within ``reach`` (a fraction of the edge's length,
-    measured along it) of any of corners_mm (M, 3), object frame, that the edge ends at:
-    a corner the network did not find is hidden by something, which is likely to lie
-    over the two edges that meet there. The other two edges keep all their points."""
+    measured along it; one for all, or (M,): one per corner) of any of corners_mm (M, 3),
+    object frame, that the edge ends at: a corner the network did not find is hidden by
+    something, which is likely to lie over the two edges that meet there. The other two
+    edges keep all their points."""
+    corners_mm = np.asarray(corners_mm, float).reshape(-1, 3)
+    reaches = np.broadcast_to(np.asarray(reach, float), (len(corners_mm),))
     out = []
     for e in edges:
         start = e.xyz_mm[0]
         length = float(np.linalg.norm(e.xyz_mm[-1] - start))
         along = (e.xyz_mm[-1] - start) / length
         keep = np.ones(len(e.xyz_mm), bool)
-        for c in np.asarray(corners_mm, float).reshape(-1, 3):
+        for c, c_reach in zip(corners_mm, reaches, strict=True):
             off_line = (c - start) - np.dot(c - start, along) * along
             if np.linalg.norm(off_line) > 1e-6 * length:  # not an end of this edge
                 continue
-            keep &= np.abs((e.xyz_mm - c) @ along) > reach * length
+            keep &= np.abs((e.xyz_mm - c) @ along) > c_reach * length
         out.append(PlateEdge(e.name, e.xyz_mm[keep], e.normal))
     return out
 
@@ -391,7 +396,7 @@ def refine_pose(
     steps: int = 2,
     smooth_px: float = 1.0,
     min_contrast: float = 0.02,
-    hidden_reach: float = HIDDEN_REACH,
+    hidden_reach: float | np.ndarray = HIDDEN_REACH,
 ) -> EdgeFit:
     """The pose T_eth_object (4, 4) moved to fit the top plate's outline in ``image``
     (module docstring).
@@ -405,8 +410,8 @@ def refine_pose(
     round. smooth_px: the Gaussian the image is smoothed with
     first. min_contrast: the least gradient (image units per pixel) that counts as an
     edge. hidden_reach: how much of each edge (a fraction of its length) next to a corner
-    not found is left out (clear_of). Raises PoseError when too little of the outline is
-    found to fit.
+    not found is left out (clear_of); one for all corners, or (4,): TL, TR, BR, BL.
+    Raises PoseError when too little of the outline is found to fit.
     """
     view = EdgeView(image, K, dist, np.eye(4), corners_uv_px)
     return refine_pose_views(
@@ -450,7 +455,7 @@ def refine_pose_views(
     steps: int = 2,
     smooth_px: float = 1.0,
     min_contrast: float = 0.02,
-    hidden_reach: float = HIDDEN_REACH,
+    hidden_reach: float | np.ndarray = HIDDEN_REACH,
 ) -> EdgeFit:
     """refine_pose over several cameras at once: one 6-DoF pose T_ref_object (4, 4) of
     the reference frame (EdgeView.T_cam_ref) fitted to the outline every camera sees,
@@ -458,6 +463,7 @@ def refine_pose_views(
     the outline in a round is left out of it. The options are refine_pose's. With one
     view in its own frame it is refine_pose. PoseError when no camera sees enough."""
     r = product.top_plate.edge_radius_mm
+    reach = np.broadcast_to(np.asarray(hidden_reach, float), (4,))
     T = np.array(T_ref_object, float)
     cams: list[_Camera] = []
     outside = None
@@ -480,7 +486,7 @@ def refine_pose_views(
             seen = np.all(np.isfinite(c), axis=1)
             if seen.any():
                 prior = (product.top_plate_corners_mm[seen], c[seen])
-            edges = clear_of(edges, product.top_plate_corners_mm[~seen], hidden_reach)
+            edges = clear_of(edges, product.top_plate_corners_mm[~seen], reach[~seen])
         # Only the plate's surroundings are smoothed and searched.
         T_cam = T_cam_ref @ T
         outline = np.concatenate([silhouette(T_cam, e.xyz_mm, e.normal, r)[0] for e in edges])

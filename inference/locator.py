@@ -249,6 +249,21 @@ def corner_shift_mm(T_a: np.ndarray, T_b: np.ndarray, xyz_object_mm: np.ndarray)
     return float(np.max(np.linalg.norm(a - b, axis=1)))
 
 
+def recheck_problem(names: str, shift_mm: float | None, limit_mm: float, failure: str = "") -> str:
+    """Why a pose from fewer than four corners is not to be trusted after its outline
+    was fitted again with more of the edges next to the corners ``names`` ("BL") left
+    out, or "": the second fit failed (``failure``, its error), or the plate's corners
+    moved more than ``limit_mm`` between the two fits (``shift_mm``, corner_shift_mm)."""
+    left_out = f"with more of the edges next to {names} left out"
+    if failure:
+        return f"unsure: {left_out}, the outline does not fit ({failure})"
+    if shift_mm is not None and shift_mm > limit_mm:
+        return (
+            f"unsure: {left_out}, the plate's corners move {shift_mm:.1f} mm (limit {limit_mm:g})"
+        )
+    return ""
+
+
 def outline_fit_problem(
     fit: EdgeFit,
     corner_off_px: float,
@@ -560,19 +575,13 @@ class Locator:
         loc.recheck_mm; why the pose is not to be trusted, or ""."""
         cfg = self.config
         names = ", ".join(CORNER_NAMES[k] for k in range(4) if k not in seen)
-        left_out = f"with more of the edges next to {names} left out"
         try:
             fit = self._refine(loc, found, product, seen, sigma_px, cfg.recheck_reach)
         except PoseError as exc:
-            return f"unsure: {left_out}, the outline does not fit ({exc})"
+            return recheck_problem(names, None, cfg.recheck_mm, str(exc))
         corners = product.top_plate_corners_mm
         loc.recheck_mm = corner_shift_mm(loc.poses["edges"].T_eth_object, fit.T_eth_object, corners)
-        if loc.recheck_mm > cfg.recheck_mm:
-            return (
-                f"unsure: {left_out}, the plate's corners move {loc.recheck_mm:.1f} mm "
-                f"(limit {cfg.recheck_mm:g})"
-            )
-        return ""
+        return recheck_problem(names, loc.recheck_mm, cfg.recheck_mm)
 
     def _outline_problem(
         self, fit: EdgeFit, loc: Location, found: Found, product: Product, seen, sigma_px

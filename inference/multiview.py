@@ -24,9 +24,11 @@ The joint fit of the corners then starts the outline fit over every camera at on
 (inference.edges.refine_pose_views: the 6-DoF pose in the robot base against the top
 plate's outline in each image, each camera's part of it), as the one-camera pipeline
 refines its corners' pose; its checks are those of one camera, and the fit's own
-covariance must hold the plate's turn (max_turn_sigma_deg). Not yet the one camera's
-recheck of a pose from three corners (inference.locator, recheck_mm): the joint fit
-from three corners goes unchecked that way.
+covariance must hold the plate's turn (max_turn_sigma_deg). A corner that no camera
+found gets the one camera's recheck (inference.locator, recheck_mm): the outline fitted
+again with more of the edges next to it left out (recheck_reach; a corner only some
+camera missed keeps the first fit's cut), and no targets where the plate's corners move
+more than recheck_mm between the two fits.
 
 Frames and units: mm, rad; T_a_b is frame b in frame a (4, 4); uv in pixels.
 """
@@ -39,7 +41,14 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from inference.decode import THRESHOLD
-from inference.edges import EdgeView, refine_pose_views
+from inference.edges import HIDDEN_REACH, EdgeView, refine_pose_views
+from inference.locator import (
+    LocateConfig,
+    Locator,
+    corner_shift_mm,
+    outline_fit_problem,
+    recheck_problem,
+)
 from inference.pose import (
     CornerView,
     PoseError,
@@ -82,6 +91,9 @@ class MultiLocation:
     #: The camera whose own pipeline placed (or refused) the unit: it saw the whole
     #: plate; None for the joint fit over the cameras.
     camera: str | None = None
+    #: With a corner no camera found: how far the plate's corners moved when the outline
+    #: was fitted again with more of the edges next to it left out (as Location's).
+    recheck_mm: float | None = None
     targets: list[dict] = field(default_factory=list)
     timing_ms: dict[str, float] = field(default_factory=dict)
 
@@ -96,6 +108,7 @@ class MultiLocation:
             "reprojection_error_px": self.reprojection_error_px,
             "outline": self.outline,
             "camera": self.camera,
+            "recheck_mm": self.recheck_mm,
             "targets": self.targets,
             "timing_ms": self.timing_ms,
         }
@@ -121,8 +134,6 @@ class MultiLocator:
         border_px: float = 24.0,
         max_turn_sigma_deg: float = 0.15,
     ):
-        from inference.locator import LocateConfig, Locator
-
         self.cell = cell
         self.config = config or LocateConfig()
         self.agree_mm, self.max_rms_px, self.border_px = agree_mm, max_rms_px, border_px
@@ -140,6 +151,7 @@ class MultiLocator:
         """The result of camera ``name``'s own pipeline (inference.locator's Location)
         as the unit's: located or not, its reason, its pose in the base, its targets."""
         out.located, out.reason, out.camera = one.located, one.reason, name
+        out.recheck_mm = one.recheck_mm
         out.timing_ms.update({k: v for k, v in one.timing_ms.items() if k != "total"})
         out.timing_ms["total"] = one.timing_ms["total"]
         if not one.located:
@@ -185,14 +197,35 @@ class MultiLocator:
                     cams[c][1][k] = False
         return ""
 
+    def _recheck(self, out, outline, product, T_start, fit, missing, sigma_px, search_px) -> str:
+        """The joint outline fit again from T_start with more of the edges next to the
+        corners no camera found (``missing``, names) left out (recheck_reach; the others
+        as in the first fit): sets out.recheck_mm, the largest move of the plate's
+        corners from ``fit``; why the pose is not to be trusted, or ""."""
+        cfg = self.config
+        names = ", ".join(missing)
+        reach = np.where(np.isin(CORNER_NAMES, missing), cfg.recheck_reach, HIDDEN_REACH)
+        try:
+            again = refine_pose_views(
+                outline,
+                product,
+                T_start,
+                corner_sigma_px=sigma_px,
+                search_px=search_px,
+                hidden_reach=reach,
+            )
+        except PoseError as exc:
+            return recheck_problem(names, None, cfg.recheck_mm, str(exc))
+        corners = product.top_plate_corners_mm
+        out.recheck_mm = corner_shift_mm(fit.T_eth_object, again.T_eth_object, corners)
+        return recheck_problem(names, out.recheck_mm, cfg.recheck_mm)
+
     def _outline_problem(self, fit, views, T_belt_object, product, sigma_px, scale) -> str:
         """Why the outline fit over the cameras is not to be trusted, or "": its own
         uncertainty (max_turn_sigma_deg), then the one-camera pipeline's checks
         (inference.locator): edges found both ways round,
         fitted closely, the corners found within 3 sigma (median over every camera),
         the plate at the type's height above the belt."""
-        from inference.locator import outline_fit_problem
-
         # A unit across the seam, split two and two along its length, shows each camera
         # its near end's edge from outside: the fit then holds its tilt about that length
         # by little. On 15 units of the wide belt (seed 1) the four worst (2.1-3.9 mm,
@@ -307,13 +340,11 @@ class MultiLocator:
             )
             return out
         t0 = time.perf_counter()
+        T_start = se3.compose(self.cell.T_base_belt, T)
+        search_px = self.config.outline_search_px / scale
         try:
             fit = refine_pose_views(
-                outline,
-                product,
-                se3.compose(self.cell.T_base_belt, T),
-                corner_sigma_px=sigma_px,
-                search_px=self.config.outline_search_px / scale,
+                outline, product, T_start, corner_sigma_px=sigma_px, search_px=search_px
             )
         except PoseError as exc:
             out.reason = f"the top plate's outline: {exc}"
@@ -331,6 +362,13 @@ class MultiLocator:
                 f"not seated flat: tilted {tilt:.1f} deg (limit {self.config.max_tilt_deg:g})"
             )
             return out
+        if missing and self.config.recheck_mm > 0:
+            problem = self._recheck(
+                out, outline, product, T_start, fit, missing, sigma_px, search_px
+            )
+            if problem:
+                out.reason = problem
+                return out
         out.located = True
         out.T_base_object = fit.T_eth_object
         out.sigma = {

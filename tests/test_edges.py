@@ -84,6 +84,22 @@ def test_edges_near_a_hidden_corner_are_left_out():
     assert [len(e.xyz_mm) for e in none_hidden] == [len(e.xyz_mm) for e in edges]
 
 
+def test_each_hidden_corner_can_have_a_reach_of_its_own():
+    """BR with half of its edges left out and TL with a quarter: the right and front
+    edges are cut as by BR alone at 0.5, the back and left as by TL alone at 0.25."""
+    edges = plate_edges(PRODUCT, spacing_mm=5.0, margin_mm=0.0)
+    W, D = PRODUCT.width_mm, PRODUCT.depth_mm
+    tl, br = PRODUCT.top_plate_corners_mm[0], PRODUCT.top_plate_corners_mm[2]  # (0, D), (W, 0)
+    both = {e.name: e.xyz_mm for e in clear_of(edges, np.stack([br, tl]), np.array([0.5, 0.25]))}
+    assert np.all(both["front"][:, 0] < 0.5 * W) and both["front"][:, 0].max() >= 0.5 * W - 5
+    assert np.all(both["right"][:, 1] > 0.5 * D) and both["right"][:, 1].min() <= 0.5 * D + 5
+    assert np.all(both["back"][:, 0] > 0.25 * W) and both["back"][:, 0].min() <= 0.25 * W + 5
+    assert np.all(both["left"][:, 1] < 0.75 * D) and both["left"][:, 1].max() >= 0.75 * D - 5
+    alone = {e.name: e.xyz_mm for e in clear_of(edges, tl[None], 0.25)}
+    np.testing.assert_array_equal(both["back"], alone["back"])
+    np.testing.assert_array_equal(both["left"], alone["left"])
+
+
 def test_the_pose_jacobian_matches_finite_differences():
     T = T_ETH_BELT @ T_belt_object_on_belt(PRODUCT, np.array([150.0, -80.0]), 0.6)
     K, dist = CELL.guidance.K, CELL.guidance.dist

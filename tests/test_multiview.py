@@ -107,24 +107,36 @@ def _hide(image: np.ndarray, uv_px: np.ndarray, radius_px: int = 60) -> np.ndarr
     return out
 
 
-def test_a_unit_across_the_seam_is_located_from_both_cameras():
+@pytest.fixture(scope="module")
+def seam_unit():
+    """Seed 1, unit 3 of the wide belt, rendered (across the middle line, seen whole by
+    both cameras): (its Sample, [(image, Corners) per camera], images by camera name,
+    the MultiLocator with the shipped model and config)."""
+    from synth_helpers import render_wide_unit
+
+    from inference.locator import load_locate_config
+    from inference.multiview import MultiLocator
+    from train.evaluate import load_runner
+
+    sample, rendered = render_wide_unit(1, 3)
+    config, model = load_locate_config()
+    multi = MultiLocator(WIDE, load_runner(model, threads=1), config)
+    images = {v.name: im for v, (im, _) in zip(WIDE.views, rendered, strict=True)}
+    return sample, rendered, images, multi
+
+
+def test_a_unit_across_the_seam_is_located_from_both_cameras(seam_unit):
     """Rendered on the wide belt (seed 1, unit 3: across the middle line, seen whole by
     both cameras): both cameras' corners and outlines place it, by the joint fit. From
     one camera's image alone, that camera's own pipeline places it, to the bit. With a
     corner hidden from each camera (TR from the first, BL from the second), no camera
     sees it whole, and the joint fit places it still."""
-    from synth_helpers import render_wide_unit
-
-    from inference.locator import load_locate_config
     from inference.multiview import MultiLocator, across_seam
-    from train.evaluate import load_runner
 
-    sample, rendered = render_wide_unit(1, 3)
+    sample, rendered, images, multi = seam_unit
+    config = multi.config
     assert [c.visibility.tolist() for _, c in rendered] == [[2, 2, 2, 2]] * 2
     assert across_seam(WIDE, sample.product, sample.T_base_object)
-    config, model = load_locate_config()
-    multi = MultiLocator(WIDE, load_runner(model, threads=1), config)
-    images = {v.name: im for v, (im, _) in zip(WIDE.views, rendered, strict=True)}
     loc = multi.locate(images, sample.product)
     assert loc.located, loc.reason
     assert loc.camera is None and set(loc.corners) == {"guidance", "guidance_2"}
@@ -159,6 +171,39 @@ def test_a_unit_across_the_seam_is_located_from_both_cameras():
     refused = strict.locate(hidden, sample.product)
     assert not refused.located and "holds the plate's turn to" in refused.reason
     assert refused.targets == [] and refused.timing_ms["total"] > 0
+    assert joint.recheck_mm is None  # every corner was found by a camera: no recheck
+
+
+def test_a_corner_no_camera_found_is_rechecked_across_the_cameras(seam_unit):
+    """TR hidden in both images: the joint fit places the unit from three corners and
+    fits the outline again with half of the edges next to TR left out; on this clean
+    plate the two fits agree (corners within 0.2 mm). Asked for agreement closer than
+    they reach, the unit is refused as unsure, with the move in the reason; with
+    recheck_mm 0 there is no second fit."""
+    from inference.multiview import MultiLocator
+
+    sample, rendered, images, multi = seam_unit
+    hidden = {
+        name: _hide(images[name], corners.uv_px[1])
+        for name, (_, corners) in zip(images, rendered, strict=True)
+    }
+    loc = multi.locate(hidden, sample.product)
+    assert loc.located and loc.camera is None, loc.reason
+    assert loc.reason == "from 3 corners (TR not found)"
+    assert loc.recheck_mm is not None and 0 < loc.recheck_mm < 0.2, loc.recheck_mm
+    assert loc.to_json()["recheck_mm"] == loc.recheck_mm
+    network, limit = multi.locators["guidance"].network, loc.recheck_mm / 2
+    strict = MultiLocator(WIDE, network, multi.config.model_copy(update={"recheck_mm": limit}))
+    refused = strict.locate(hidden, sample.product)
+    assert not refused.located and refused.targets == []
+    assert refused.reason == (
+        f"unsure: with more of the edges next to TR left out, the plate's corners move "
+        f"{loc.recheck_mm:.1f} mm (limit {limit:g})"
+    )
+    unchecked = MultiLocator(WIDE, network, multi.config.model_copy(update={"recheck_mm": 0.0}))
+    off = unchecked.locate(hidden, sample.product)
+    assert off.located and off.recheck_mm is None
+    np.testing.assert_array_equal(off.T_base_object, loc.T_base_object)
 
 
 @pytest.mark.parametrize(
