@@ -35,5 +35,9 @@ stray_corner_sigma: 4.0
 # two fits, whatever hides the corner also lies over those edges and the pose leans on
 # it: no targets (0: no recheck). On six held-out sets (README) it refused 4 units,
 # the worst with a corner hidden among them (6.4 mm and 0.81 deg off).
+# The same limit holds for a corner found where the outline fit used neither of its
+# two edges: the outline is fitted again without it (a hidden corner found where the
+# plate's edge meets what hides it otherwise drags the pose unopposed: 6.1 mm and
+# 1.8 deg off on seed 10).
 recheck_reach: 0.5
 recheck_mm: 3.0

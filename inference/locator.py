@@ -34,7 +34,7 @@ import numpy as np
 from pydantic import Field
 
 from inference.decode import THRESHOLD, decode
-from inference.edges import HIDDEN_REACH, EdgeFit, refine_pose
+from inference.edges import EDGES, HIDDEN_REACH, EdgeFit, refine_pose
 from inference.pose import (
     PoseError,
     PoseEstimate,
@@ -176,7 +176,9 @@ class Location:
     #: Corners found but set aside: name -> working pixels from the outline's corner.
     set_aside_px: dict[str, float] = field(default_factory=dict)
     #: With a corner not found: how far (mm) the plate's corners moved when the outline
-    #: was fitted again with more of the edges next to it left out (Locator._recheck).
+    #: was fitted again with more of the edges next to it left out (Locator._recheck);
+    #: with a corner found where neither of its edges is seen, without that corner
+    #: (Locator._unconfirmed_corner); the larger where both were fitted again.
     recheck_mm: float | None = None
 
     def to_json(self) -> dict:
@@ -469,8 +471,11 @@ class Locator:
                 )
                 return
             # Last: a tilted unit or a wrong type is told as such, not as unsure.
-            if "edges" in loc.poses and len(seen) < 4 and cfg.recheck_mm > 0:
-                if problem := self._recheck(loc, found, product, seen, sigma):
+            if "edges" in loc.poses and cfg.recheck_mm > 0:
+                problem = self._unconfirmed_corner(loc, found, product, seen, sigma)
+                if not problem and len(seen) < 4:
+                    problem = self._recheck(loc, found, product, seen, sigma)
+                if problem:
                     loc.reason = problem
                     return
         except PoseError as exc:
@@ -580,8 +585,42 @@ class Locator:
         except PoseError as exc:
             return recheck_problem(names, None, cfg.recheck_mm, str(exc))
         corners = product.top_plate_corners_mm
-        loc.recheck_mm = corner_shift_mm(loc.poses["edges"].T_eth_object, fit.T_eth_object, corners)
-        return recheck_problem(names, loc.recheck_mm, cfg.recheck_mm)
+        shift = corner_shift_mm(loc.poses["edges"].T_eth_object, fit.T_eth_object, corners)
+        loc.recheck_mm = max(shift, loc.recheck_mm or 0.0)
+        return recheck_problem(names, shift, cfg.recheck_mm)
+
+    def _unconfirmed_corner(
+        self, loc: Location, found: Found, product: Product, seen: list[int], sigma_px: float
+    ) -> str:
+        """A corner found where the outline fit used neither of the two edges that meet
+        there (both seen from outside, or hidden) has only the network's word for it: a
+        hidden corner found where the plate's edge meets what hides it drags the pose
+        there unopposed. The outline is fitted again without that corner, and where the
+        plate's corners move more than recheck_mm, the pose is not trusted (also when
+        the corners left are fewer than min_corners). Sets loc.recheck_mm; why not, or ""."""
+        cfg = self.config
+        points = loc.poses["edges"].outline["points"]
+        for k in seen:
+            if any(points.get(EDGES[j][0], 0) for j in ((k - 1) % 4, k)):
+                continue
+            name = CORNER_NAMES[k]
+            why = f"{name} is found where neither of its edges is seen"
+            others = [j for j in seen if j != k]
+            if len(others) < cfg.min_corners:
+                return f"unsure: {why}, and without it {len(others)} corners are too few"
+            try:
+                fit = self._refine(loc, found, product, others, sigma_px, HIDDEN_REACH)
+            except PoseError as exc:
+                return f"unsure: {why}, and without it the outline does not fit ({exc})"
+            corners = product.top_plate_corners_mm
+            shift = corner_shift_mm(loc.poses["edges"].T_eth_object, fit.T_eth_object, corners)
+            loc.recheck_mm = max(shift, loc.recheck_mm or 0.0)
+            if shift > cfg.recheck_mm:
+                return (
+                    f"unsure: {why}, and without it the plate's corners move {shift:.1f} mm "
+                    f"(limit {cfg.recheck_mm:g})"
+                )
+        return ""
 
     def _outline_problem(
         self, fit: EdgeFit, loc: Location, found: Found, product: Product, seen, sigma_px

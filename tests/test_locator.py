@@ -327,6 +327,60 @@ def test_a_pose_that_leans_on_the_edges_next_to_a_hidden_corner_is_refused():
     assert four.located and four.recheck_mm is None
 
 
+def _no_edge_beyond(image, a_px, b_px, inside_px, width_px=12.0, value=0.8):
+    """image with plate grey ``width_px`` beyond the edge from a_px to b_px (working
+    pixels) and a little past its ends: no edge left there for the outline fit."""
+    along = (b_px - a_px) / np.linalg.norm(b_px - a_px)
+    out = np.array([along[1], -along[0]])
+    if np.dot(out, a_px - inside_px) < 0:
+        out = -out
+    a, b = a_px - 10 * along, b_px + 10 * along
+    band = np.array([a - out, b - out, b + width_px * out, a + width_px * out])
+    mask = np.zeros(image.shape, np.uint8)
+    cv2.fillConvexPoly(mask, np.round(band * 16).astype(np.int32), 1, cv2.LINE_AA, 4)
+    return np.where(mask > 0, value, image).astype(np.float32)
+
+
+def test_a_corner_found_where_neither_of_its_edges_is_seen_is_checked_without_it():
+    """The front and left edges (BL's) lost against a ground of the plate's grey, and
+    BL found 3 px outwards of its place (where a hidden corner's peak lies): the fit
+    follows it unopposed, 3.9 mm off at the plate's corners. Fitted again without BL
+    (TL, TR, BR and the back and right edges), the corners move by as much: no targets.
+    BL found in its place: the two fits agree and the unit is placed from four."""
+    T = _unit(xy=(20.0, -20.0), yaw_deg=28.0)
+    clean = render_plate(LARGE, T, WORK.K, WORK.dist, (WORK.width_px, WORK.height_px))
+    uv = _seen(T)
+    image = _no_edge_beyond(clean, uv[2], uv[3], uv.mean(0))
+    image = _no_edge_beyond(image, uv[3], uv[0], uv.mean(0))
+    image = (image * 255).round().astype(np.uint8)
+    corners = LARGE.top_plate_corners_mm
+    true_bl = Locator(CELL, PeaksAt(list(uv))).locate(image, LARGE)
+    assert true_bl.located and true_bl.reason == "", true_bl.reason
+    assert true_bl.poses["edges"].outline["points"]["front"] == 0
+    assert true_bl.poses["edges"].outline["points"]["left"] == 0
+    assert true_bl.recheck_mm < 0.05 and corner_shift_mm(true_bl.T_eth_object, T, corners) < 0.05
+    peaks = list(uv)
+    peaks[3] = uv[3] + 3.0 * (uv[3] - uv.mean(0)) / np.linalg.norm(uv[3] - uv.mean(0))
+    unchecked = Locator(CELL, PeaksAt(peaks), LocateConfig(recheck_mm=0.0)).locate(image, LARGE)
+    assert unchecked.located and unchecked.recheck_mm is None and unchecked.set_aside_px == {}
+    leaning_mm = corner_shift_mm(unchecked.T_eth_object, T, corners)
+    assert leaning_mm > 3.5, leaning_mm
+    loc = Locator(CELL, PeaksAt(peaks)).locate(image, LARGE)
+    assert not loc.located and loc.targets == []
+    assert abs(loc.recheck_mm - leaning_mm) < 0.1, (loc.recheck_mm, leaning_mm)
+    assert loc.reason == (
+        "unsure: BL is found where neither of its edges is seen, and without it the "
+        f"plate's corners move {loc.recheck_mm:.1f} mm (limit 3)"
+    )
+    three = list(peaks)
+    three[0] = None  # TL not found either: without BL two corners are left
+    few = Locator(CELL, PeaksAt(three)).locate(image, LARGE)
+    assert not few.located and few.reason == (
+        "unsure: BL is found where neither of its edges is seen, and without it 2 corners "
+        "are too few"
+    )
+
+
 def test_corner_shift_is_the_largest_distance():
     """Two poses a pure 10 mm shift and a 90 deg turn apart: worked by hand."""
     pts = np.array([[0.0, 0.0, 0.0], [100.0, 0.0, 0.0]])
