@@ -16,10 +16,10 @@ outline in the image itself, at its own resolution (inference.edges) -> targets
 Nothing is sent when the unit is not certain: too few corners, a quadrilateral that is
 not convex or not in TL, TR, BR, BL order, a corner found off the outline with too few
 others to go on without it, a pose from three corners that moves when more of the
-edges next to the missing one are left out, a unit that is not seated flat, or a top
-plate whose size
-does not match the product type give ``located = False`` and a ``reason`` that names
-what is wrong.
+edges next to the missing one are left out, a pose that moves without a corner found
+where neither of its edges is seen, a unit that is not seated flat, or a top plate
+whose size does not match the product type give ``located = False`` and a ``reason``
+that names what is wrong.
 """
 
 from __future__ import annotations
