@@ -62,7 +62,8 @@ def _summary(rows: list[dict]) -> dict:
             for m, e in sorted(by_method.items())
         },
         "reasons": dict(Counter(r["reason"] for r in rows if not r["located"]).most_common(8)),
-        # With a corner not found: how far the second outline fit moved the plate's corners.
+        # Where the outline was fitted again (a corner not found, or one that no edge
+        # confirms: Location.recheck_mm): how far that moved the plate's corners.
         "recheck_mm": _stats([r["recheck_mm"] for r in rows if r.get("recheck_mm") is not None]),
     }
 

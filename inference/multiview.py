@@ -28,7 +28,8 @@ covariance must hold the plate's turn (max_turn_sigma_deg). A corner that no cam
 found gets the one camera's recheck (inference.locator, recheck_mm): the outline fitted
 again with more of the edges next to it left out (recheck_reach; a corner only some
 camera missed keeps the first fit's cut), and no targets where the plate's corners move
-more than recheck_mm between the two fits.
+more than recheck_mm between the two fits. Not yet the one camera's check of a corner
+found where neither of its edges is seen (inference.locator).
 
 Frames and units: mm, rad; T_a_b is frame b in frame a (4, 4); uv in pixels.
 """
@@ -91,8 +92,9 @@ class MultiLocation:
     #: The camera whose own pipeline placed (or refused) the unit: it saw the whole
     #: plate; None for the joint fit over the cameras.
     camera: str | None = None
-    #: With a corner no camera found: how far the plate's corners moved when the outline
-    #: was fitted again with more of the edges next to it left out (as Location's).
+    #: The joint fit, with a corner no camera found: how far the plate's corners moved
+    #: when the outline was fitted again with more of the edges next to it left out; a
+    #: camera's own pipeline (camera set): its Location.recheck_mm.
     recheck_mm: float | None = None
     targets: list[dict] = field(default_factory=list)
     timing_ms: dict[str, float] = field(default_factory=dict)
