@@ -251,18 +251,16 @@ def corner_shift_mm(T_a: np.ndarray, T_b: np.ndarray, xyz_object_mm: np.ndarray)
     return float(np.max(np.linalg.norm(a - b, axis=1)))
 
 
-def recheck_problem(names: str, shift_mm: float | None, limit_mm: float, failure: str = "") -> str:
-    """Why a pose from fewer than four corners is not to be trusted after its outline
-    was fitted again with more of the edges next to the corners ``names`` ("BL") left
-    out, or "": the second fit failed (``failure``, its error), or the plate's corners
-    moved more than ``limit_mm`` between the two fits (``shift_mm``, corner_shift_mm)."""
-    left_out = f"with more of the edges next to {names} left out"
+def recheck_problem(refit: str, shift_mm: float | None, limit_mm: float, failure: str = "") -> str:
+    """Why a pose is not to be trusted after its outline was fitted again (``refit``
+    says how, and ends where the verdict follows: "with more of the edges next to BL
+    left out,"), or "": the second fit failed (``failure``, its error), or the plate's
+    corners moved more than ``limit_mm`` between the two fits (``shift_mm``,
+    corner_shift_mm)."""
     if failure:
-        return f"unsure: {left_out}, the outline does not fit ({failure})"
+        return f"unsure: {refit} the outline does not fit ({failure})"
     if shift_mm is not None and shift_mm > limit_mm:
-        return (
-            f"unsure: {left_out}, the plate's corners move {shift_mm:.1f} mm (limit {limit_mm:g})"
-        )
+        return f"unsure: {refit} the plate's corners move {shift_mm:.1f} mm (limit {limit_mm:g})"
     return ""
 
 
@@ -571,6 +569,24 @@ class Locator:
             hidden_reach=hidden_reach,
         )
 
+    def _refit_shift(
+        self,
+        loc: Location,
+        found: Found,
+        product: Product,
+        seen: list[int],
+        sigma_px: float,
+        hidden_reach: float,
+    ) -> float:
+        """How far (mm) the plate's corners move from the edges pose when the outline is
+        fitted again with the corners ``seen`` as its prior and ``hidden_reach``; kept
+        in loc.recheck_mm (the largest so far). PoseError when it cannot fit."""
+        fit = self._refine(loc, found, product, seen, sigma_px, hidden_reach)
+        corners = product.top_plate_corners_mm
+        shift = corner_shift_mm(loc.poses["edges"].T_eth_object, fit.T_eth_object, corners)
+        loc.recheck_mm = max(shift, loc.recheck_mm or 0.0)
+        return shift
+
     def _recheck(
         self, loc: Location, found: Found, product: Product, seen: list[int], sigma_px: float
     ) -> str:
@@ -580,14 +596,12 @@ class Locator:
         loc.recheck_mm; why the pose is not to be trusted, or ""."""
         cfg = self.config
         names = ", ".join(CORNER_NAMES[k] for k in range(4) if k not in seen)
+        refit = f"with more of the edges next to {names} left out,"
         try:
-            fit = self._refine(loc, found, product, seen, sigma_px, cfg.recheck_reach)
+            shift = self._refit_shift(loc, found, product, seen, sigma_px, cfg.recheck_reach)
         except PoseError as exc:
-            return recheck_problem(names, None, cfg.recheck_mm, str(exc))
-        corners = product.top_plate_corners_mm
-        shift = corner_shift_mm(loc.poses["edges"].T_eth_object, fit.T_eth_object, corners)
-        loc.recheck_mm = max(shift, loc.recheck_mm or 0.0)
-        return recheck_problem(names, shift, cfg.recheck_mm)
+            return recheck_problem(refit, None, cfg.recheck_mm, str(exc))
+        return recheck_problem(refit, shift, cfg.recheck_mm)
 
     def _unconfirmed_corner(
         self, loc: Location, found: Found, product: Product, seen: list[int], sigma_px: float
@@ -603,23 +617,17 @@ class Locator:
         for k in seen:
             if any(points.get(EDGES[j][0], 0) for j in ((k - 1) % 4, k)):
                 continue
-            name = CORNER_NAMES[k]
-            why = f"{name} is found where neither of its edges is seen"
+            why = f"{CORNER_NAMES[k]} is found where neither of its edges is seen"
             others = [j for j in seen if j != k]
             if len(others) < cfg.min_corners:
                 return f"unsure: {why}, and without it {len(others)} corners are too few"
+            refit = f"{why}, and without it"
             try:
-                fit = self._refine(loc, found, product, others, sigma_px, HIDDEN_REACH)
+                shift = self._refit_shift(loc, found, product, others, sigma_px, HIDDEN_REACH)
             except PoseError as exc:
-                return f"unsure: {why}, and without it the outline does not fit ({exc})"
-            corners = product.top_plate_corners_mm
-            shift = corner_shift_mm(loc.poses["edges"].T_eth_object, fit.T_eth_object, corners)
-            loc.recheck_mm = max(shift, loc.recheck_mm or 0.0)
-            if shift > cfg.recheck_mm:
-                return (
-                    f"unsure: {why}, and without it the plate's corners move {shift:.1f} mm "
-                    f"(limit {cfg.recheck_mm:g})"
-                )
+                return recheck_problem(refit, None, cfg.recheck_mm, str(exc))
+            if problem := recheck_problem(refit, shift, cfg.recheck_mm):
+                return problem
         return ""
 
     def _outline_problem(

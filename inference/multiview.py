@@ -205,7 +205,7 @@ class MultiLocator:
         as in the first fit): sets out.recheck_mm, the largest move of the plate's
         corners from ``fit``; why the pose is not to be trusted, or ""."""
         cfg = self.config
-        names = ", ".join(missing)
+        refit = f"with more of the edges next to {', '.join(missing)} left out,"
         reach = np.where(np.isin(CORNER_NAMES, missing), cfg.recheck_reach, HIDDEN_REACH)
         try:
             again = refine_pose_views(
@@ -217,10 +217,10 @@ class MultiLocator:
                 hidden_reach=reach,
             )
         except PoseError as exc:
-            return recheck_problem(names, None, cfg.recheck_mm, str(exc))
+            return recheck_problem(refit, None, cfg.recheck_mm, str(exc))
         corners = product.top_plate_corners_mm
         out.recheck_mm = corner_shift_mm(fit.T_eth_object, again.T_eth_object, corners)
-        return recheck_problem(names, out.recheck_mm, cfg.recheck_mm)
+        return recheck_problem(refit, out.recheck_mm, cfg.recheck_mm)
 
     def _outline_problem(self, fit, views, T_belt_object, product, sigma_px, scale) -> str:
         """Why the outline fit over the cameras is not to be trusted, or "": its own
