@@ -87,6 +87,26 @@ def corner_targets(
     return heat, offsets, cells, valid
 
 
+def hidden_gaussians(
+    keypoints: torch.Tensor, size_cells: tuple[int, int], stride: int, sigma_cells: float
+) -> torch.Tensor:
+    """(B, 4, h, w): a 2-D Gaussian of sigma_cells on each hidden corner (visibility 1)
+    whose nearest cell lies in the map, 0 elsewhere; the map that focal_loss's ``spared``
+    takes to leave the hidden corners' neighbourhoods out of its negatives.
+
+    keypoints: (B, 4, 3) u_px, v_px, visibility (COCO: 2 visible, 1 occluded, 0 out).
+    """
+    h, w = size_cells
+    hidden = keypoints.clone()
+    hidden[..., 2] = torch.where(keypoints[..., 2] == 1, 2.0, 0.0)
+    mask = positive_mask(hidden, size_cells, stride)
+    xy = to_cells(keypoints[..., :2], stride)
+    ys = torch.arange(h, dtype=xy.dtype, device=xy.device).view(1, 1, h, 1)
+    xs = torch.arange(w, dtype=xy.dtype, device=xy.device).view(1, 1, 1, w)
+    d2 = (xs - xy[..., 0, None, None]) ** 2 + (ys - xy[..., 1, None, None]) ** 2
+    return torch.exp(-d2 / (2 * sigma_cells**2)) * mask[..., None, None]
+
+
 def focal_loss(
     pred: torch.Tensor,
     target: torch.Tensor,
@@ -95,6 +115,7 @@ def focal_loss(
     n_pos: torch.Tensor | float | None = None,
     eps: float = 1e-6,
     positive_weight: float = 1.0,
+    spared: torch.Tensor | None = None,
 ) -> torch.Tensor:
     """CornerNet's focal loss, normalised by the number of positives (cell.md; the
     paper's printed positive term has a typo: it is (1 - p)^alpha log p).
@@ -104,12 +125,17 @@ def focal_loss(
     passes the number of corners (CornerNet's N, the objects), which is the same with
     one positive cell per corner; pass the count over all processes when training
     data-parallel, so the loss is that of the whole batch. positive_weight scales the
-    positive term (1: CornerNet's loss).
+    positive term (1: CornerNet's loss). spared: (B, C, h, w) in [0, 1] or None; the
+    negatives are weighed by (1 - spared)^beta as well, as CornerNet spares the cells
+    near a corner (hidden_gaussians: near a hidden one).
     """
     p = pred.clamp(eps, 1 - eps)
     pos = target == 1
     pos_term = torch.log(p) * (1 - p) ** alpha * pos
-    neg_term = torch.log(1 - p) * p**alpha * (1 - target) ** beta * (~pos)
+    neg_weight = (1 - target) ** beta
+    if spared is not None:
+        neg_weight = neg_weight * (1 - spared) ** beta
+    neg_term = torch.log(1 - p) * p**alpha * neg_weight * (~pos)
     if n_pos is None:
         n_pos = pos.sum()
     return -(positive_weight * pos_term.sum() + neg_term.sum()) / torch.clamp(
@@ -144,9 +170,19 @@ def offset_loss(
     return (per_cell * weight).sum() / torch.clamp(torch.as_tensor(n_pos), min=1)
 
 
+#: What the focal loss makes of a hidden corner (visibility 1): "negative", background
+#: like any cell away from a visible corner; "spared", its neighbourhood weighed as
+#: lightly as a visible corner's (hidden_gaussians), with no positive: the network is
+#: neither asked nor forbidden to find it. A corner a few pixels from an occluder looks
+#: the same whether it lies just outside or just under it.
+Hidden = Literal["negative", "spared"]
+HIDDEN = get_args(Hidden)
+
+
 class CornerLoss(nn.Module):
     """Focal loss on the heatmaps plus offset_weight x L1 on the offsets (if predicted),
-    both normalised by the number of corners; ``positives`` as in positive_cells."""
+    both normalised by the number of corners; ``positives`` as in positive_cells,
+    ``hidden`` as in HIDDEN."""
 
     def __init__(
         self,
@@ -156,10 +192,14 @@ class CornerLoss(nn.Module):
         beta: float = 4.0,
         positives: str = "nearest",
         positive_weight: float = 1.0,
+        hidden: str = "negative",
     ) -> None:
         super().__init__()
         if positives not in POSITIVES:
             raise ValueError(f"positives must be one of {POSITIVES}, got {positives!r}")
+        if hidden not in HIDDEN:
+            raise ValueError(f"hidden must be one of {HIDDEN}, got {hidden!r}")
+        self.hidden = hidden
         self.sigma_cells, self.offset_weight = sigma_cells, offset_weight
         self.positives = positives
         self.alpha, self.beta = alpha, beta
@@ -174,9 +214,20 @@ class CornerLoss(nn.Module):
         )
         if n_pos is None:
             n_pos = valid.any(dim=-1).sum()  # the corners, however many cells each has
+        spared = None
+        if self.hidden == "spared":
+            spared = hidden_gaussians(
+                keypoints, tuple(heat.shape[-2:]), out["stride"], self.sigma_cells
+            )
         losses = {
             "focal": focal_loss(
-                heat, target, self.alpha, self.beta, n_pos, positive_weight=self.positive_weight
+                heat,
+                target,
+                self.alpha,
+                self.beta,
+                n_pos,
+                positive_weight=self.positive_weight,
+                spared=spared,
             )
         }
         total = losses["focal"]

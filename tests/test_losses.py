@@ -6,7 +6,7 @@ import pytest
 import torch
 
 from models.grid import to_cells, to_pixels
-from models.losses import CornerLoss, corner_targets, focal_loss, offset_loss
+from models.losses import CornerLoss, corner_targets, focal_loss, hidden_gaussians, offset_loss
 
 
 def test_focal_loss_matches_hand_computation():
@@ -139,3 +139,46 @@ def test_corner_loss_focal_term_is_focal_loss_of_the_targets():
     target = corner_targets(kp, (8, 12), 4, 1.5)[0]
     losses = CornerLoss(sigma_cells=1.5)({"heatmaps": heat, "offsets": None, "stride": 4}, kp)
     assert losses["focal"].item() == pytest.approx(focal_loss(heat, target).item(), rel=1e-6)
+
+
+def test_hidden_gaussians_mark_only_the_hidden_corners_in_the_map():
+    # Hidden TR on cell (2, 5)'s centre (pixel 4 * 5 + 1.5 = 21.5, 4 * 2 + 1.5 = 9.5);
+    # visible TL, hidden BR beyond the map's right edge, BL outside the image.
+    kp = torch.tensor([[[10.0, 6.0, 2], [21.5, 9.5, 1], [60.0, 10.0, 1], [0, 0, 0]]])
+    g = hidden_gaussians(kp, (8, 12), stride=4, sigma_cells=2.0)
+    assert g.shape == (1, 4, 8, 12)
+    assert g[0, 1, 2, 5].item() == pytest.approx(1.0)
+    assert g[0, 1, 2, 7].item() == pytest.approx(math.exp(-4 / 8), rel=1e-6)  # 2 cells away
+    assert g[0, 1, 5, 1].item() == pytest.approx(math.exp(-25 / 8), rel=1e-6)  # 3, 4 cells
+    assert g[0, 0].max() == 0 and g[0, 2].max() == 0 and g[0, 3].max() == 0
+
+
+def test_spared_cells_weigh_their_negatives_by_one_minus_spared_to_the_beta():
+    pred = torch.tensor([0.8, 0.4, 0.3]).view(1, 1, 1, 3)
+    target = torch.tensor([1.0, 0.5, 0.0]).view(1, 1, 1, 3)
+    spared = torch.tensor([0.7, 0.5, 0.25]).view(1, 1, 1, 3)
+    pos = math.log(0.8) * 0.2**2  # the positive is never spared
+    neg1 = math.log(0.6) * 0.4**2 * 0.5**4 * 0.5**4
+    neg2 = math.log(0.7) * 0.3**2 * 1.0 * 0.75**4
+    got = focal_loss(pred, target, spared=spared).item()
+    assert got == pytest.approx(-(pos + neg1 + neg2), rel=1e-5)
+
+
+def test_a_peak_on_a_hidden_corner_costs_nothing_when_hidden_corners_are_spared():
+    # The hidden BL on cell (4, 3)'s centre; a peak of 0.9 there and 0.01 elsewhere.
+    kp = torch.tensor([[[10.0, 6.0, 2], [30.0, 6.0, 2], [41.5, 21.5, 2], [13.5, 17.5, 1]]])
+    flat = torch.full((1, 4, 8, 12), 0.01)
+    peak = flat.clone()
+    peak[0, 3, 4, 3] = 0.9
+    # Unspared, the cell's negative term goes from -log(0.99) 0.01^2 to -log(0.1) 0.9^2.
+    unspared = -math.log(0.1) * 0.9**2 + math.log(0.99) * 0.01**2
+    for hidden, extra in (("negative", unspared), ("spared", 0.0)):
+        loss = CornerLoss(1.0, positives="around", hidden=hidden)
+        cost = (
+            loss({"heatmaps": peak, "offsets": None, "stride": 4}, kp)["focal"]
+            - loss({"heatmaps": flat, "offsets": None, "stride": 4}, kp)["focal"]
+        )
+        # n_pos = 3 visible corners.
+        assert cost.item() == pytest.approx(extra / 3, rel=1e-5, abs=1e-6), hidden
+    with pytest.raises(ValueError, match="hidden must be one of"):
+        CornerLoss(1.0, hidden="ignore")

@@ -168,6 +168,11 @@ def test_config_errors_and_overrides(tmp_path, capsys):
         CONFIG_DIR / "train.yaml", ["model.name=paper", "target.positives=nearest"]
     )
     assert cfg.target.positives == "nearest"
+    with pytest.raises(ConfigError, match=r"target\.hidden"):
+        load_train_config(CONFIG_DIR / "train.yaml", ["target.hidden=ignore"])
+    assert load_train_config(CONFIG_DIR / "train.yaml", ["target.hidden=spared"]).target.hidden == (
+        "spared"
+    )
     assert (
         main(
             [

@@ -14,7 +14,7 @@ from annotated_types import Len
 from pydantic import Field, model_validator
 
 from mixline.config import CONFIG_DIR, Strict, load_model
-from models.losses import Positives
+from models.losses import Hidden, Positives
 
 Positive = Annotated[float, Field(gt=0)]
 
@@ -67,6 +67,9 @@ class TargetConfig(Strict):
     #: Above 1 it lifts the peaks (fewer corners under the 0.8 threshold) at the cost of
     #: more peaks where a corner is hidden.
     positive_weight: Positive = 1.0
+    #: A hidden corner (visibility 1): "negative", background (CornerNet's), or "spared",
+    #: its neighbourhood left out of the negatives (models.losses.HIDDEN).
+    hidden: Hidden = "negative"
 
 
 class OptimConfig(Strict):

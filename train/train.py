@@ -216,6 +216,7 @@ def train(
         cfg.target.offset_weight,
         positives=cfg.target.positives,
         positive_weight=cfg.target.positive_weight,
+        hidden=cfg.target.hidden,
     )
     opt = torch.optim.Adam(model.parameters(), lr=cfg.optim.lr)
     sched = torch.optim.lr_scheduler.ReduceLROnPlateau(
