@@ -182,7 +182,8 @@ HIDDEN = get_args(Hidden)
 class CornerLoss(nn.Module):
     """Focal loss on the heatmaps plus offset_weight x L1 on the offsets (if predicted),
     both normalised by the number of corners; ``positives`` as in positive_cells,
-    ``hidden`` as in HIDDEN."""
+    ``hidden`` as in HIDDEN; spared_sigma_cells: the spared neighbourhoods' Gaussian
+    radius (None: sigma_cells)."""
 
     def __init__(
         self,
@@ -193,6 +194,7 @@ class CornerLoss(nn.Module):
         positives: str = "nearest",
         positive_weight: float = 1.0,
         hidden: str = "negative",
+        spared_sigma_cells: float | None = None,
     ) -> None:
         super().__init__()
         if positives not in POSITIVES:
@@ -200,6 +202,7 @@ class CornerLoss(nn.Module):
         if hidden not in HIDDEN:
             raise ValueError(f"hidden must be one of {HIDDEN}, got {hidden!r}")
         self.hidden = hidden
+        self.spared_sigma_cells = spared_sigma_cells or sigma_cells
         self.sigma_cells, self.offset_weight = sigma_cells, offset_weight
         self.positives = positives
         self.alpha, self.beta = alpha, beta
@@ -217,7 +220,7 @@ class CornerLoss(nn.Module):
         spared = None
         if self.hidden == "spared":
             spared = hidden_gaussians(
-                keypoints, tuple(heat.shape[-2:]), out["stride"], self.sigma_cells
+                keypoints, tuple(heat.shape[-2:]), out["stride"], self.spared_sigma_cells
             )
         losses = {
             "focal": focal_loss(

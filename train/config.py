@@ -70,6 +70,10 @@ class TargetConfig(Strict):
     #: A hidden corner (visibility 1): "negative", background (CornerNet's), or "spared",
     #: its neighbourhood left out of the negatives (models.losses.HIDDEN).
     hidden: Hidden = "negative"
+    #: The spared neighbourhood's Gaussian radius, in output cells (None: sigma_cells).
+    #: Narrower than the targets, a peak where the plate's edge meets what hides the
+    #: corner, a few pixels from it, is still a negative.
+    spared_sigma_cells: Positive | None = None
 
 
 class OptimConfig(Strict):

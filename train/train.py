@@ -217,6 +217,7 @@ def train(
         positives=cfg.target.positives,
         positive_weight=cfg.target.positive_weight,
         hidden=cfg.target.hidden,
+        spared_sigma_cells=cfg.target.spared_sigma_cells,
     )
     opt = torch.optim.Adam(model.parameters(), lr=cfg.optim.lr)
     sched = torch.optim.lr_scheduler.ReduceLROnPlateau(
