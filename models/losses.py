@@ -74,14 +74,9 @@ def corner_targets(
     corner, its positive cells (positive_cells) set to exactly 1 (the focal loss's
     positives). Returns heatmaps (B, 4, h, w) and positive_cells' offsets, cells, valid.
     """
-    h, w = size_cells
     cells, offsets, valid = positive_cells(keypoints, size_cells, stride, positives)
     mask = valid.any(dim=-1)  # every corner that counts has its nearest cell valid
-    xy = to_cells(keypoints[..., :2], stride)
-    ys = torch.arange(h, dtype=xy.dtype, device=xy.device).view(1, 1, h, 1)
-    xs = torch.arange(w, dtype=xy.dtype, device=xy.device).view(1, 1, 1, w)
-    d2 = (xs - xy[..., 0, None, None]) ** 2 + (ys - xy[..., 1, None, None]) ** 2
-    heat = torch.exp(-d2 / (2 * sigma_cells**2)) * mask[..., None, None]
+    heat = _gaussians(to_cells(keypoints[..., :2], stride), mask, size_cells, sigma_cells)
     b, k, j = torch.nonzero(valid, as_tuple=True)
     heat[b, k, cells[b, k, j, 0], cells[b, k, j, 1]] = 1.0
     return heat, offsets, cells, valid
@@ -96,14 +91,21 @@ def hidden_gaussians(
 
     keypoints: (B, 4, 3) u_px, v_px, visibility (COCO: 2 visible, 1 occluded, 0 out).
     """
-    h, w = size_cells
-    hidden = keypoints.clone()
+    hidden = keypoints.clone()  # the hidden corners as if visible, for positive_mask
     hidden[..., 2] = torch.where(keypoints[..., 2] == 1, 2.0, 0.0)
     mask = positive_mask(hidden, size_cells, stride)
-    xy = to_cells(keypoints[..., :2], stride)
-    ys = torch.arange(h, dtype=xy.dtype, device=xy.device).view(1, 1, h, 1)
-    xs = torch.arange(w, dtype=xy.dtype, device=xy.device).view(1, 1, 1, w)
-    d2 = (xs - xy[..., 0, None, None]) ** 2 + (ys - xy[..., 1, None, None]) ** 2
+    return _gaussians(to_cells(keypoints[..., :2], stride), mask, size_cells, sigma_cells)
+
+
+def _gaussians(
+    xy_cells: torch.Tensor, mask: torch.Tensor, size_cells: tuple[int, int], sigma_cells: float
+) -> torch.Tensor:
+    """(B, 4, h, w): a 2-D Gaussian of sigma_cells centred on each corner's xy_cells
+    (B, 4, 2) (x, y in cells) where mask (B, 4) is true, 0 elsewhere."""
+    h, w = size_cells
+    ys = torch.arange(h, dtype=xy_cells.dtype, device=xy_cells.device).view(1, 1, h, 1)
+    xs = torch.arange(w, dtype=xy_cells.dtype, device=xy_cells.device).view(1, 1, 1, w)
+    d2 = (xs - xy_cells[..., 0, None, None]) ** 2 + (ys - xy_cells[..., 1, None, None]) ** 2
     return torch.exp(-d2 / (2 * sigma_cells**2)) * mask[..., None, None]
 
 

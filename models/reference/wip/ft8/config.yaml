@@ -11,6 +11,18 @@ data:
       config: /work/main/configs/synth.yaml
       workers: 2
     pixel_origin: centre
+  - path: data/train2
+    weight: 2.0
+    synth:
+      n: 10000
+      seed: 20
+      config: /work/main/configs/synth.yaml
+      workers: 2
+    pixel_origin: centre
+  - path: data/hard
+    weight: 1.5
+    synth: null
+    pixel_origin: centre
   val:
     path: data/val
     weight: 1.0
@@ -27,11 +39,12 @@ target:
   offset_weight: 1.0
   positives: around
   positive_weight: 3.0
+  hidden: spared
 optim:
   lr: 0.000125
   batch: 8
-  epochs: 60
-  plateau_patience: 2
+  epochs: 8
+  plateau_patience: 3
   plateau_factor: 0.5
   grad_clip: 10.0
 augment:
@@ -50,6 +63,6 @@ augment:
   - 1.0
   flip: false
 run:
-  out: runs/ft4
+  out: runs/ft8
   seed: 0
   threads: 2
