@@ -164,38 +164,37 @@ def test_spared_cells_weigh_their_negatives_by_one_minus_spared_to_the_beta():
     assert got == pytest.approx(-(pos + neg1 + neg2), rel=1e-5)
 
 
-def test_a_peak_on_a_hidden_corner_costs_nothing_when_hidden_corners_are_spared():
-    # The hidden BL on cell (4, 3)'s centre; a peak of 0.9 there and 0.01 elsewhere.
-    kp = torch.tensor([[[10.0, 6.0, 2], [30.0, 6.0, 2], [41.5, 21.5, 2], [13.5, 17.5, 1]]])
+# Three visible corners and the hidden BL on cell (4, 3)'s centre.
+HIDDEN_BL = torch.tensor([[[10.0, 6.0, 2], [30.0, 6.0, 2], [41.5, 21.5, 2], [13.5, 17.5, 1]]])
+# Unspared, a cell's negative term goes from -log(0.99) 0.01^2 to -log(0.1) 0.9^2.
+UNSPARED = -math.log(0.1) * 0.9**2 + math.log(0.99) * 0.01**2
+
+
+def bl_peak_cost(loss: CornerLoss, row: int, col: int) -> float:
+    """What a BL peak of 0.9 at (row, col) adds to the focal loss of HIDDEN_BL over a
+    flat 0.01 everywhere."""
     flat = torch.full((1, 4, 8, 12), 0.01)
     peak = flat.clone()
-    peak[0, 3, 4, 3] = 0.9
-    # Unspared, the cell's negative term goes from -log(0.99) 0.01^2 to -log(0.1) 0.9^2.
-    unspared = -math.log(0.1) * 0.9**2 + math.log(0.99) * 0.01**2
-    for hidden, extra in (("negative", unspared), ("spared", 0.0)):
-        loss = CornerLoss(1.0, positives="around", hidden=hidden)
-        cost = (
-            loss({"heatmaps": peak, "offsets": None, "stride": 4}, kp)["focal"]
-            - loss({"heatmaps": flat, "offsets": None, "stride": 4}, kp)["focal"]
-        )
+    peak[0, 3, row, col] = 0.9
+    cost = (
+        loss({"heatmaps": peak, "offsets": None, "stride": 4}, HIDDEN_BL)["focal"]
+        - loss({"heatmaps": flat, "offsets": None, "stride": 4}, HIDDEN_BL)["focal"]
+    )
+    return cost.item()
+
+
+def test_a_peak_on_a_hidden_corner_costs_nothing_when_hidden_corners_are_spared():
+    for hidden, extra in (("negative", UNSPARED), ("spared", 0.0)):
+        cost = bl_peak_cost(CornerLoss(1.0, positives="around", hidden=hidden), 4, 3)
         # n_pos = 3 visible corners.
-        assert cost.item() == pytest.approx(extra / 3, rel=1e-5, abs=1e-6), hidden
+        assert cost == pytest.approx(extra / 3, rel=1e-5, abs=1e-6), hidden
     with pytest.raises(ValueError, match="hidden must be one of"):
         CornerLoss(1.0, hidden="ignore")
 
 
 def test_a_narrower_spared_radius_still_forbids_a_peak_beside_the_hidden_corner():
-    # The hidden BL on cell (4, 3)'s centre, a peak of 0.9 two cells to its right.
-    kp = torch.tensor([[[10.0, 6.0, 2], [30.0, 6.0, 2], [41.5, 21.5, 2], [13.5, 17.5, 1]]])
-    flat = torch.full((1, 4, 8, 12), 0.01)
-    peak = flat.clone()
-    peak[0, 3, 4, 5] = 0.9
-    unspared = -math.log(0.1) * 0.9**2 + math.log(0.99) * 0.01**2
     for sigma in (0.5, 2.0):
         loss = CornerLoss(2.0, positives="around", hidden="spared", spared_sigma_cells=sigma)
-        cost = (
-            loss({"heatmaps": peak, "offsets": None, "stride": 4}, kp)["focal"]
-            - loss({"heatmaps": flat, "offsets": None, "stride": 4}, kp)["focal"]
-        )
-        weight = (1 - math.exp(-4 / (2 * sigma**2))) ** 4  # 2 cells from the hidden corner
-        assert cost.item() == pytest.approx(unspared * weight / 3, rel=1e-4), sigma
+        cost = bl_peak_cost(loss, 4, 5)  # two cells right of the hidden corner
+        weight = (1 - math.exp(-4 / (2 * sigma**2))) ** 4
+        assert cost == pytest.approx(UNSPARED * weight / 3, rel=1e-4), sigma

@@ -19,12 +19,11 @@ import os
 import sys
 from pathlib import Path
 
-import cv2
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))  # run as a script
 
-from mixline.fileio import atomic_write_text
+from mixline.fileio import ImageFileError, atomic_write_text, read_image
 from mixline.progress import Progress
 from train.data import DataError
 
@@ -42,6 +41,11 @@ def _patch_mean(grey: np.ndarray, uv_px: np.ndarray, half: int = 2) -> float:
     return float(patch.mean()) if patch.size else float("nan")
 
 
+def _normal(d: np.ndarray) -> np.ndarray:
+    """(2,) the direction d (2,) turned by 90 degrees."""
+    return np.array([-d[1], d[0]])
+
+
 def edge_contrast(grey: np.ndarray, uv_px: np.ndarray) -> np.ndarray:
     """(4,) per corner of a plate, the smaller of the two grey-level steps across its
     edges next to it: |plate - ground| with the plate INSIDE_PX inside the corner and the
@@ -56,14 +60,10 @@ def edge_contrast(grey: np.ndarray, uv_px: np.ndarray) -> np.ndarray:
         a = (uv[(k + 1) % 4] - p) / np.linalg.norm(uv[(k + 1) % 4] - p)
         b = (uv[(k + 3) % 4] - p) / np.linalg.norm(uv[(k + 3) % 4] - p)
         side = np.sign(a[0] * b[1] - a[1] * b[0])  # which side of each edge is outside
-
-        def normal(d: np.ndarray) -> np.ndarray:
-            return np.array([-d[1], d[0]])
-
         bisector = (a + b) / np.linalg.norm(a + b)
         plate = _patch_mean(grey, p + INSIDE_PX * bisector)
-        ground_a = _patch_mean(grey, p + ALONG_PX * a - BEYOND_PX * side * normal(a))
-        ground_b = _patch_mean(grey, p + ALONG_PX * b + BEYOND_PX * side * normal(b))
+        ground_a = _patch_mean(grey, p + ALONG_PX * a - BEYOND_PX * side * _normal(a))
+        ground_b = _patch_mean(grey, p + ALONG_PX * b + BEYOND_PX * side * _normal(b))
         out[k] = min(abs(plate - ground_a), abs(plate - ground_b))
     return out
 
@@ -121,9 +121,10 @@ def hard_subset(
             if unit is None:
                 continue
             path = root / im["file_name"]
-            grey = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
-            if grey is None:
-                raise DataError(f"{path}: not an image OpenCV can read")
+            try:
+                grey = read_image(path, grey=True)
+            except (ImageFileError, OSError) as exc:
+                raise DataError(str(exc)) from None
             kp = np.asarray(unit["keypoints"], float).reshape(4, 3)
             if not hard_corners(
                 grey.astype(float),
