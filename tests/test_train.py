@@ -283,7 +283,7 @@ def test_data_parallel_run_matches_one_process(tiny, tmp_path):
         text=True,
         timeout=300,
     )
-    assert run.returncode == 0, run.stderr[-2000:]
+    assert run.returncode == 0, run.stderr  # all of it: a process's own error comes first
     wa = torch.load(one / "last.pt", weights_only=False)["model"]
     wb = torch.load(two / "last.pt", weights_only=False)["model"]
     # Adam divides each update by the gradient's own size, so where a gradient is near

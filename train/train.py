@@ -351,6 +351,9 @@ def train(
         )
         summary = row
     if world > 1:
+        # The first process still writes checkpoints and plots while the others are done:
+        # all leave together, so that none tears the group down under a peer that uses it.
+        torch.distributed.barrier()
         torch.distributed.destroy_process_group()
     return summary
 
