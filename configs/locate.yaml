@@ -29,6 +29,11 @@ min_corners: 3
 # would leave fewer than min_corners, no targets. Such a corner is mostly one hidden
 # by something: the network then peaks where the plate's edge meets the occluder.
 stray_corner_sigma: 4.0
+# In the outline fit, a corner further than this many corner sigmas from where the fit
+# puts it pulls no harder than one this far (Huber's loss; null: a Gaussian prior, whose
+# pull grows with the distance). A hidden corner found 2-3 px off then moves the outline
+# less, and the check above sees how far off it is (README, issue 5).
+corner_huber_sigma: 2.0
 # With a corner not found, the outline is fitted again with more of the two edges that
 # meet there left out (recheck_reach of each one's length, measured along it, against 25 %
 # in the pose's own fit); if the plate's corners move by more than recheck_mm between the

@@ -324,7 +324,7 @@ class _Linear:
         return J_hat
 
 
-def _linearise(T, obs: _Observed, prior, r, K, dist, corner_sigma_px) -> _Linear:
+def _linearise(T, obs: _Observed, prior, r, K, dist, corner_sigma_px, corner_huber=None) -> _Linear:
     outline, _ = silhouette(T, obs.P, obs.normal, r)
     n = len(outline)
     xyz = outline if prior is None else np.concatenate([outline, prior[0]])
@@ -336,8 +336,13 @@ def _linearise(T, obs: _Observed, prior, r, K, dist, corner_sigma_px) -> _Linear
     w = np.minimum(1.0, HUBER_K / np.maximum(np.abs(e / scale), 1e-12))
     rp, Jp = np.zeros(0), np.zeros((0, 6))
     if prior is not None:
-        rp = (uv_all[n:] - prior[1]).ravel() / corner_sigma_px
-        Jp = J_all[n:].reshape(-1, 6) / corner_sigma_px
+        rp = (uv_all[n:] - prior[1]) / corner_sigma_px
+        Jp = J_all[n:] / corner_sigma_px
+        if corner_huber is not None:  # Huber's weight on each corner's distance, in sigmas
+            far = np.maximum(np.linalg.norm(rp, axis=1), 1e-12)
+            root_w = np.sqrt(np.minimum(1.0, corner_huber / far))
+            rp, Jp = rp * root_w[:, None], Jp * root_w[:, None, None]
+        rp, Jp = rp.ravel(), Jp.reshape(-1, 6)
     return _Linear(e, Je, w, scale, rp, Jp)
 
 
@@ -397,6 +402,7 @@ def refine_pose(
     smooth_px: float = 1.0,
     min_contrast: float = 0.02,
     hidden_reach: float | np.ndarray = HIDDEN_REACH,
+    corner_huber: float | None = None,
 ) -> EdgeFit:
     """The pose T_eth_object (4, 4) moved to fit the top plate's outline in ``image``
     (module docstring).
@@ -411,6 +417,11 @@ def refine_pose(
     first. min_contrast: the least gradient (image units per pixel) that counts as an
     edge. hidden_reach: how much of each edge (a fraction of its length) next to a corner
     not found is left out (clear_of); one for all corners, or (4,): TL, TR, BR, BL.
+    corner_huber: a corner found further than this many sigmas from where the pose puts
+    it pulls no harder than one that far (Huber's loss, its weight taken afresh each
+    step): a corner found a few pixels off, where something hides the plate's own, then
+    moves the outline little, and shows how far off it is; None: every corner's pull
+    grows with its distance (a Gaussian prior).
     Raises PoseError when too little of the outline is found to fit.
     """
     view = EdgeView(image, K, dist, np.eye(4), corners_uv_px)
@@ -425,6 +436,7 @@ def refine_pose(
         smooth_px,
         min_contrast,
         hidden_reach,
+        corner_huber,
     )
 
 
@@ -456,6 +468,7 @@ def refine_pose_views(
     smooth_px: float = 1.0,
     min_contrast: float = 0.02,
     hidden_reach: float | np.ndarray = HIDDEN_REACH,
+    corner_huber: float | None = None,
 ) -> EdgeFit:
     """refine_pose over several cameras at once: one 6-DoF pose T_ref_object (4, 4) of
     the reference frame (EdgeView.T_cam_ref) fitted to the outline every camera sees,
@@ -511,7 +524,9 @@ def refine_pose_views(
 
     def linearised(cam: _Camera) -> _Linear:
         v = cam.view
-        return _linearise(v.T_cam_ref @ T, cam.obs, cam.prior, r, v.K, v.dist, corner_sigma_px)
+        return _linearise(
+            v.T_cam_ref @ T, cam.obs, cam.prior, r, v.K, v.dist, corner_sigma_px, corner_huber
+        )
 
     search = float(search_px)
     if rounds is None:

@@ -79,6 +79,7 @@ class LocateConfig(Strict):
     height_tolerance_mm: Annotated[float, Field(gt=0)] = 10.0
     min_corners: Annotated[int, Field(ge=2, le=4)] = 3
     stray_corner_sigma: Annotated[float, Field(gt=0)] = 4.0
+    corner_huber_sigma: Annotated[float, Field(gt=0)] | None = 2.0
     recheck_reach: Annotated[float, Field(gt=HIDDEN_REACH, lt=1)] = 0.5
     recheck_mm: Annotated[float, Field(ge=0)] = 3.0
 
@@ -567,6 +568,7 @@ class Locator:
             corner_sigma_px=sigma_px,
             search_px=self.config.outline_search_px / found.r,
             hidden_reach=hidden_reach,
+            corner_huber=self.config.corner_huber_sigma,
         )
 
     def _refit_shift(

@@ -215,6 +215,7 @@ class MultiLocator:
                 corner_sigma_px=sigma_px,
                 search_px=search_px,
                 hidden_reach=reach,
+                corner_huber=cfg.corner_huber_sigma,
             )
         except PoseError as exc:
             return recheck_problem(refit, None, cfg.recheck_mm, str(exc))
@@ -346,7 +347,12 @@ class MultiLocator:
         search_px = self.config.outline_search_px / scale
         try:
             fit = refine_pose_views(
-                outline, product, T_start, corner_sigma_px=sigma_px, search_px=search_px
+                outline,
+                product,
+                T_start,
+                corner_sigma_px=sigma_px,
+                search_px=search_px,
+                corner_huber=self.config.corner_huber_sigma,
             )
         except PoseError as exc:
             out.reason = f"the top plate's outline: {exc}"

@@ -11,6 +11,7 @@ from inference.locator import (
     LocateInputError,
     Locator,
     as_grey,
+    corner_offsets_px,
     corner_shift_mm,
     image_camera,
     quad_problem,
@@ -272,6 +273,33 @@ def test_a_corner_off_the_outline_is_set_aside():
     )
 
 
+def test_a_corner_far_off_pulls_the_outline_no_harder_than_one_two_sigmas_off():
+    """BL found d working pixels along the front edge from the true corner, every other
+    check out of the way. Gaussian prior: the fit's error grows with d (3 px drags it
+    three times as far as 1 px). Huber's at 2 sigmas (1 px): up to 1 px the same fit to
+    the last digit; at 3 px the pull is capped at about a 1 px corner's, and the fit shows
+    the corner nearly the whole 3 px off the outline's."""
+    T = _unit(xy=(20.0, -20.0), yaw_deg=28.0)
+    image = render_plate(LARGE, T, WORK.K, WORK.dist, (WORK.width_px, WORK.height_px))
+    image = (image * 255).round().astype(np.uint8)
+
+    def fit(d_px, huber):
+        uv = _seen(T)
+        uv[3] = uv[3] + d_px * (uv[2] - uv[3]) / np.linalg.norm(uv[2] - uv[3])
+        config = LocateConfig(corner_huber_sigma=huber, stray_corner_sigma=20.0)
+        loc = Locator(CELL, PeaksAt(uv), config).locate(image, LARGE)
+        assert loc.located and loc.pose_method == "edges"
+        off_px = corner_offsets_px(WORK, loc.T_eth_object, LARGE, loc.uv_px)[3]
+        return se3.pose_difference(loc.T_eth_object, T)[0], off_px
+
+    gauss_1, gauss_3 = fit(1.0, None), fit(3.0, None)
+    huber_1, huber_3 = fit(1.0, 2.0), fit(3.0, 2.0)
+    assert huber_1 == gauss_1
+    assert gauss_3[0] == pytest.approx(3 * gauss_1[0], rel=0.15)
+    assert huber_3[0] < 1.3 * huber_1[0] and huber_3[0] < 0.5 * gauss_3[0]
+    assert huber_3[1] == pytest.approx(3.0, abs=0.1) and huber_3[1] > gauss_3[1]
+
+
 def _bulge(image, a_px, b_px, inside_px, width_px, value=0.8):
     """image with a strip of plate grey ``width_px`` wide just outside the edge from
     a_px to b_px (working pixels, a the hidden corner), over 25-50 % of its length from
@@ -344,7 +372,8 @@ def _no_edge_beyond(image, a_px, b_px, inside_px, width_px=12.0, value=0.8):
 def test_a_corner_found_where_neither_of_its_edges_is_seen_is_checked_without_it():
     """The front and left edges (BL's) lost against a ground of the plate's grey, and
     BL found 3 px outwards of its place (where a hidden corner's peak lies): the fit
-    follows it unopposed, 3.9 mm off at the plate's corners. Fitted again without BL
+    follows it unopposed, 3.5 mm off at the plate's corners (Huber's prior caps BL's pull,
+    but nothing opposes it; 3.9 mm with a Gaussian prior). Fitted again without BL
     (TL, TR, BR and the back and right edges), the corners move by as much: no targets.
     BL found in its place: the two fits agree and the unit is placed from four."""
     T = _unit(xy=(20.0, -20.0), yaw_deg=28.0)
@@ -364,7 +393,7 @@ def test_a_corner_found_where_neither_of_its_edges_is_seen_is_checked_without_it
     unchecked = Locator(CELL, PeaksAt(peaks), LocateConfig(recheck_mm=0.0)).locate(image, LARGE)
     assert unchecked.located and unchecked.recheck_mm is None and unchecked.set_aside_px == {}
     leaning_mm = corner_shift_mm(unchecked.T_eth_object, T, corners)
-    assert leaning_mm > 3.5, leaning_mm
+    assert leaning_mm > 3.2, leaning_mm  # over recheck_mm (3)
     loc = Locator(CELL, PeaksAt(peaks)).locate(image, LARGE)
     assert not loc.located and loc.targets == []
     assert abs(loc.recheck_mm - leaning_mm) < 0.1, (loc.recheck_mm, leaning_mm)

@@ -23,6 +23,7 @@ from __future__ import annotations
 import argparse
 import csv
 import datetime
+import gc
 import io
 import os
 import sys
@@ -353,7 +354,11 @@ def train(
     if world > 1:
         # The first process still writes checkpoints and plots while the others are done:
         # all leave together, so that none tears the group down under a peer that uses it.
+        # DDP's reducer goes first, while the interpreter is whole: gloo's work it holds,
+        # freed during the interpreter's shutdown, can abort the process.
         torch.distributed.barrier()
+        del net
+        gc.collect()
         torch.distributed.destroy_process_group()
     return summary
 
