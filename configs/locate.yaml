@@ -30,10 +30,12 @@ min_corners: 3
 # by something: the network then peaks where the plate's edge meets the occluder.
 stray_corner_sigma: 4.0
 # In the outline fit, a corner further than this many corner sigmas from where the fit
-# puts it pulls no harder than one this far (Huber's loss; null: a Gaussian prior, whose
-# pull grows with the distance). A hidden corner found 2-3 px off then moves the outline
-# less, and the check above sees how far off it is (README, issue 5).
-corner_huber_sigma: 2.0
+# puts it pulls no harder than one this far (Huber's loss); null: a Gaussian prior,
+# whose pull grows with the distance. For a network that finds hidden corners: a corner
+# found 2-3 px off then moves the outline less, and the check above sees how far off it
+# is. With 2, the reference network places the ten held-out sets as with null, but
+# the wide belt's one-camera pipeline refuses more units (README, issue 5): null here.
+corner_huber_sigma: null
 # With a corner not found, the outline is fitted again with more of the two edges that
 # meet there left out (recheck_reach of each one's length, measured along it, against 25 %
 # in the pose's own fit); if the plate's corners move by more than recheck_mm between the

@@ -79,7 +79,7 @@ class LocateConfig(Strict):
     height_tolerance_mm: Annotated[float, Field(gt=0)] = 10.0
     min_corners: Annotated[int, Field(ge=2, le=4)] = 3
     stray_corner_sigma: Annotated[float, Field(gt=0)] = 4.0
-    corner_huber_sigma: Annotated[float, Field(gt=0)] | None = 2.0
+    corner_huber_sigma: Annotated[float, Field(gt=0)] | None = None
     recheck_reach: Annotated[float, Field(gt=HIDDEN_REACH, lt=1)] = 0.5
     recheck_mm: Annotated[float, Field(ge=0)] = 3.0
 

@@ -372,8 +372,7 @@ def _no_edge_beyond(image, a_px, b_px, inside_px, width_px=12.0, value=0.8):
 def test_a_corner_found_where_neither_of_its_edges_is_seen_is_checked_without_it():
     """The front and left edges (BL's) lost against a ground of the plate's grey, and
     BL found 3 px outwards of its place (where a hidden corner's peak lies): the fit
-    follows it unopposed, 3.5 mm off at the plate's corners (Huber's prior caps BL's pull,
-    but nothing opposes it; 3.9 mm with a Gaussian prior). Fitted again without BL
+    follows it unopposed, 3.9 mm off at the plate's corners. Fitted again without BL
     (TL, TR, BR and the back and right edges), the corners move by as much: no targets.
     BL found in its place: the two fits agree and the unit is placed from four."""
     T = _unit(xy=(20.0, -20.0), yaw_deg=28.0)
@@ -393,7 +392,7 @@ def test_a_corner_found_where_neither_of_its_edges_is_seen_is_checked_without_it
     unchecked = Locator(CELL, PeaksAt(peaks), LocateConfig(recheck_mm=0.0)).locate(image, LARGE)
     assert unchecked.located and unchecked.recheck_mm is None and unchecked.set_aside_px == {}
     leaning_mm = corner_shift_mm(unchecked.T_eth_object, T, corners)
-    assert leaning_mm > 3.2, leaning_mm  # over recheck_mm (3)
+    assert leaning_mm > 3.5, leaning_mm
     loc = Locator(CELL, PeaksAt(peaks)).locate(image, LARGE)
     assert not loc.located and loc.targets == []
     assert abs(loc.recheck_mm - leaning_mm) < 0.1, (loc.recheck_mm, leaning_mm)
