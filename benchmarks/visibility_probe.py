@@ -12,8 +12,9 @@ on the ``--fit`` sets (full-resolution locate sets whose labels say which corner
 hidden), with the hidden class weighed up to balance the two. Its threshold is the one
 that calls ``--recall`` of the fit sets' found hidden corners hidden. Then every unit of
 the ``--data`` sets is located (configs/locate.yaml) with the corners the probe calls
-hidden treated as not found, and the pose errors are printed as `mixline locate-eval`
-groups them (four corners visible, a corner hidden). What a visibility head trained
+hidden treated as not found (inference.accuracy.pooled_accuracy, `mixline locate-eval`'s
+report: four corners visible, a corner hidden, per set and pooled; ``--json``). What a
+visibility head trained
 with the network could do, measured without training one: fit it on sets that are not
 the ones it is judged on.
 """
@@ -29,10 +30,9 @@ import cv2
 import numpy as np
 import torch
 
-from inference.accuracy import _read_set
+from inference.accuracy import _read_set, pooled_accuracy
 from inference.decode import THRESHOLD
 from inference.locator import Found, Locator, load_locate_config
-from mixline import se3
 from mixline.cell import Cell
 from mixline.config import load_catalogue
 from train.evaluate import TorchRunner
@@ -44,6 +44,7 @@ class HeadFeatures:
 
     def __init__(self, model: torch.nn.Module) -> None:
         self.model = model.eval()
+        self.stride = model.stride
         self.features: np.ndarray | None = None
 
     def __call__(self, images) -> dict:
@@ -98,9 +99,19 @@ def fit_probe(X: np.ndarray, hidden: np.ndarray, l2: float = 1e-3):
     return lambda X: ((np.asarray(X) - mu) / sd) @ W + B
 
 
-def _stats(values) -> str:
-    v = np.asarray(values, float)
-    return f"{np.median(v):.2f} / {np.percentile(v, 99):.2f} / {v.max():.2f}"
+class ProbedLocator(Locator):
+    """The locate pipeline with the corners the probe calls hidden (its logit at or over
+    ``threshold``) treated as not found; the network: a HeadFeatures."""
+
+    def __init__(self, cell, network: HeadFeatures, config, probe, threshold: float) -> None:
+        super().__init__(cell, network, config)
+        self.probe, self.threshold = probe, threshold
+
+    def corners(self, image) -> Found:
+        found = super().corners(image)
+        logit = self.probe(corner_features(self.network.features, found, self.network.stride))
+        called = (found.score > THRESHOLD) & (logit >= self.threshold)
+        return dataclasses.replace(found, score=np.where(called, 0.0, found.score))
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -113,7 +124,6 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     torch.set_num_threads(2)
     net = HeadFeatures(TorchRunner.load(args.checkpoint).model)
-    stride = net.model.stride
     catalogue = load_catalogue()
     config, _ = load_locate_config()
     locator = Locator(Cell.load(), net, config)
@@ -123,7 +133,7 @@ def main(argv: list[str] | None = None) -> int:
         found = locator.corners(cv2.imread(str(root / im["file_name"]), cv2.IMREAD_UNCHANGED))
         vis = _visibility(unit)
         keep = (found.score > THRESHOLD) & (vis > 0)
-        X.append(corner_features(net.features, found, stride)[keep])
+        X.append(corner_features(net.features, found, net.stride)[keep])
         hidden.append(vis[keep] == 1)
     X, hidden = np.concatenate(X), np.concatenate(hidden)
     probe = fit_probe(X, hidden)
@@ -134,32 +144,22 @@ def main(argv: list[str] | None = None) -> int:
         f"the probe calls {np.mean(z[~hidden] >= threshold):.1%} of the visible ones hidden"
     )
 
-    rows = []
-    for root, im, unit in _units(args.data, catalogue):
-        found = locator.corners(cv2.imread(str(root / im["file_name"]), cv2.IMREAD_UNCHANGED))
-        called = (found.score > THRESHOLD) & (
-            probe(corner_features(net.features, found, stride)) >= threshold
-        )
-        if called.any():
-            found = dataclasses.replace(found, score=np.where(called, 0.0, found.score))
-        loc = locator.from_corners(found, catalogue.get(unit["product"]))
-        row = {"set": root.name, "id": im["id"], "visible": _visibility(unit).tolist()}
-        row |= {"called_hidden": called.tolist(), "located": loc.located, "reason": loc.reason}
-        if loc.located:
-            d_mm, a_rad = se3.pose_difference(loc.T_eth_object, np.asarray(unit["T_eth_object"]))
-            row |= {"mm": d_mm, "deg": float(np.degrees(a_rad))}
-        rows.append(row)
-    for name, four in (("four corners visible", True), ("a corner hidden", False)):
-        group = [r for r in rows if all(v == 2 for v in r["visible"]) == four]
-        placed = [r for r in group if r["located"]]
+    probed = ProbedLocator(locator.cell, net, config, probe, threshold)
+    result = pooled_accuracy(probed, args.data, catalogue)
+    for name, group in (
+        ("four corners visible", "all_corners"),
+        ("a corner hidden", "hidden_corner"),
+    ):
+        g = result["pooled"][group]
+        mm, deg = g["position_mm"], g["angle_deg"]
         print(
-            f"{name}: {len(group)} units, {len(placed) / len(group):.1%} located; "
-            f"mm median / p99 / max {_stats([r['mm'] for r in placed])}; "
-            f"deg {_stats([r['deg'] for r in placed])}"
+            f"{name}: {g['n']} units, {g['located']:.1%} located; mm median / p99 / max "
+            f"{mm['median']:.2f} / {mm['p99']:.2f} / {mm['max']:.2f}; deg "
+            f"{deg['median']:.2f} / {deg['p99']:.2f} / {deg['max']:.2f}"
         )
     if args.json:
         out = {"checkpoint": str(args.checkpoint), "fit": [str(p) for p in args.fit]}
-        out |= {"recall": args.recall, "threshold": threshold, "units": rows}
+        out |= {"recall": args.recall, "threshold": threshold, **result}
         args.json.write_text(json.dumps(out) + "\n")
     return 0
 
