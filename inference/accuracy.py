@@ -68,7 +68,7 @@ def _summary(rows: list[dict]) -> dict:
     }
 
 
-def _read_set(
+def read_labelled_set(
     root: Path, catalogue: Catalogue, limit: int | None
 ) -> tuple[list[dict], dict[int, dict]]:
     """The images of ``root`` (its COCO "images", the first ``limit``) and its units by
@@ -114,7 +114,7 @@ def _locate_set(
     catalogue: Catalogue,
     progress: bool,
 ) -> tuple[dict[str, list], list[bool], list[float], int]:
-    """Locate every image of ``root`` (labelled: _read_set's): (rows by group,
+    """Locate every image of ``root`` (labelled: read_labelled_set's): (rows by group,
     "all_corners" and "hidden_corner", each row {"located", "method", "errors",
     "reason"}; whether each image without a unit was located; ms per image; the number
     of images)."""
@@ -184,7 +184,8 @@ def locate_accuracy(
     limit: the first ``limit`` images only (None: all). One unit per image.
     AccuracyError for a folder that is not such a set."""
     root = Path(root)
-    found = _locate_set(locator, root, _read_set(root, catalogue, limit), catalogue, progress)
+    labelled = read_labelled_set(root, catalogue, limit)
+    found = _locate_set(locator, root, labelled, catalogue, progress)
     return {"data": str(root), **_report(*found)}
 
 
@@ -203,7 +204,7 @@ def pooled_accuracy(
     twice = [r for k, r in enumerate(roots) if r.resolve() in {q.resolve() for q in roots[:k]}]
     if twice:
         raise AccuracyError(f"{twice[0]}: given twice (its units would count twice)")
-    labelled = [_read_set(root, catalogue, limit) for root in roots]  # all before any work
+    labelled = [read_labelled_set(root, catalogue, limit) for root in roots]  # all before any work
     sets = []
     every: dict[str, list] = {"all_corners": [], "hidden_corner": []}
     no_units, ms_all, n_all = [], [], 0

@@ -8,6 +8,12 @@ sigma^2 (ln right - ln left) / 2, whatever the centre's value (training forces t
 centre to 1, so a parabola through all three would be biased by up to 0.16 cell); with
 no sigma given, the parabola through the three (exact for a pure Gaussian).
 
+A network with a visibility head (models.corner_net) also gives, per corner, the head's
+value at the peak's cell: how likely that corner is seen rather than hidden. Whether a
+corner was found stays the heatmap's call (the corner network's accuracy, train.metrics,
+is measured on it); the locate pipeline uses a corner only if it is also called seen
+(SEEN, inference.locator).
+
 Pixels follow OpenCV (the centre of the top-left pixel is (0, 0)); a cell (i, j) at
 stride s has its centre at pixel ((j + 0.5) s - 0.5, (i + 0.5) s - 0.5).
 """
@@ -22,16 +28,21 @@ import numpy as np
 from models.grid import to_pixels
 
 THRESHOLD = 0.8
+#: A found corner is taken as seen when its visibility is at least this. A fitted head's
+#: bias puts its chosen operating point here (train/visibility.py).
+SEEN = 0.5
 
 
 @dataclass(frozen=True)
 class Peaks:
     """uv_px (B, 4, 2) corner positions in input pixels, score (B, 4) peak heights,
-    found (B, 4) score > threshold. Corners in cell.md's order TL, TR, BR, BL."""
+    found (B, 4) score > threshold, seen (B, 4) the visibility head's value at each peak's
+    cell (1 for a network without one). Corners in cell.md's order TL, TR, BR, BL."""
 
     uv_px: np.ndarray
     score: np.ndarray
     found: np.ndarray
+    seen: np.ndarray
 
 
 def nms3x3(heatmap: np.ndarray) -> np.ndarray:
@@ -73,25 +84,31 @@ def decode(
     stride: int,
     threshold: float = THRESHOLD,
     sigma_cells: float | None = None,
+    visibility: np.ndarray | None = None,
 ) -> Peaks:
     """heatmaps (B, 4, h, w) in (0, 1); offsets (B, 8, h, w) (x, y per corner, cells) or
-    None; sigma_cells: the targets' Gaussian width, for decoding without offsets ->
-    Peaks (module docstring)."""
+    None; sigma_cells: the targets' Gaussian width, for decoding without offsets;
+    visibility (B, 4, h, w) in (0, 1) or None -> Peaks (module docstring)."""
     heatmaps = np.asarray(heatmaps, np.float32)
     if heatmaps.ndim != 4:
         raise ValueError(f"heatmaps must be (B, C, h, w), got {heatmaps.shape}")
     B, C, h, w = heatmaps.shape
     uv = np.zeros((B, C, 2))
     score = np.zeros((B, C))
+    seen = np.ones((B, C))
+    if visibility is not None and np.shape(visibility) != heatmaps.shape:
+        raise ValueError(f"visibility {np.shape(visibility)} must match heatmaps {heatmaps.shape}")
     for b in range(B):
         for k in range(C):
             hm = heatmaps[b, k]
             row, col = np.unravel_index(np.argmax(nms3x3(hm)), hm.shape)
             score[b, k] = hm[row, col]
+            if visibility is not None:
+                seen[b, k] = visibility[b, k, row, col]
             if offsets is not None:
                 dx, dy = offsets[b, 2 * k, row, col], offsets[b, 2 * k + 1, row, col]
             else:
                 dx = _sub_cell(hm[row, col - 1 : col + 2], col, w, sigma_cells)
                 dy = _sub_cell(hm[row - 1 : row + 2, col], row, h, sigma_cells)
             uv[b, k] = to_pixels(np.array([col + dx, row + dy]), stride)
-    return Peaks(uv_px=uv, score=score, found=score > threshold)
+    return Peaks(uv_px=uv, score=score, found=score > threshold, seen=seen)

@@ -7,7 +7,8 @@ same resampled, as the synthetic images at 648 x 486).
 
 Steps: grey -> resize to the network's working width -> zero pad to a multiple of 16 ->
 network (onnxruntime or PyTorch) -> decode (inference.decode: 3x3 NMS, the 0.8
-threshold, sub-pixel peak) -> corners mapped back to the image's pixels exactly
+threshold, sub-pixel peak; a corner the network's visibility head calls hidden is not
+used) -> corners mapped back to the image's pixels exactly
 (u = (u_work + 0.5) / r - 0.5 for a resize by r) -> undistorted with the camera model
 -> checks -> pose (inference.pose: PnP, the plane's) -> refined on the top plate's
 outline in the image itself, at its own resolution (inference.edges) -> targets
@@ -33,7 +34,7 @@ import cv2
 import numpy as np
 from pydantic import Field
 
-from inference.decode import THRESHOLD, decode
+from inference.decode import SEEN, THRESHOLD, decode
 from inference.edges import EDGES, HIDDEN_REACH, EdgeFit, refine_pose
 from inference.pose import (
     PoseError,
@@ -138,10 +139,10 @@ def image_camera(camera: Camera, width_px: int, height_px: int) -> Camera:
 @dataclass
 class Found:
     """What the network found in one image: uv_px (4, 2) each heatmap's top peak in the
-    image's (distorted) pixels, a corner where its score (4,) beats the threshold; the
-    camera at the image's size;
-    r, the resize factor to the working resolution; timing_ms per stage; grey (H, W)
-    float32, the image itself (the outline is fitted in it)."""
+    image's (distorted) pixels, its score (4,); seen (4,) the visibility head's value
+    there (1 without a head); the camera at the image's size; r, the resize factor to
+    the working resolution; timing_ms per stage; grey (H, W) float32, the image itself
+    (the outline is fitted in it). ``found``: the corners the pipeline uses."""
 
     uv_px: np.ndarray
     score: np.ndarray
@@ -149,14 +150,27 @@ class Found:
     r: float
     timing_ms: dict[str, float]
     grey: np.ndarray
+    seen: np.ndarray = field(default_factory=lambda: np.ones(4))
+
+    @property
+    def found(self) -> np.ndarray:
+        """(4,) bool: the score beats the threshold and the corner is called seen."""
+        return (self.score > THRESHOLD) & (self.seen >= SEEN)
+
+    @property
+    def called_hidden(self) -> np.ndarray:
+        """(4,) bool: the score beats the threshold but the visibility head calls the
+        corner hidden (under something: the peak is not the corner)."""
+        return (self.score > THRESHOLD) & (self.seen < SEEN)
 
 
 @dataclass
 class Location:
     """The plain result of one image (see to_json for the schema's keys).
 
-    uv_px (4, 2): the corners in the image's (distorted) pixels; score (4,); found (4,).
-    T_eth_object (4, 4) mm or None. poses: every pose computed, by method.
+    uv_px (4, 2): the corners in the image's (distorted) pixels; score (4,); found (4,)
+    the corners used. T_eth_object (4, 4) mm or None. poses: every pose computed, by
+    method. seen (4,): the visibility head's value at each corner (1 without a head).
     """
 
     located: bool
@@ -181,6 +195,12 @@ class Location:
     #: with a corner found where neither of its edges is seen, without that corner
     #: (Locator._unconfirmed_corner); the larger where both were fitted again.
     recheck_mm: float | None = None
+    seen: np.ndarray = field(default_factory=lambda: np.ones(4))
+
+    @property
+    def called_hidden(self) -> np.ndarray:
+        """(4,) bool: found by the heatmaps, but the visibility head calls it hidden."""
+        return (self.score > THRESHOLD) & (self.seen < SEEN)
 
     def to_json(self) -> dict:
         """The result as plain JSON types (README: the locate schema)."""
@@ -190,6 +210,8 @@ class Location:
                 "uv_px": self.uv_px[k].tolist(),
                 "score": float(self.score[k]),
                 "found": bool(self.found[k]),
+                "seen": float(self.seen[k]),
+                "called_hidden": bool(self.called_hidden[k]),
                 "set_aside": n in self.set_aside_px,
             }
             for k, n in enumerate(CORNER_NAMES)
@@ -334,13 +356,15 @@ class Locator:
         t2 = time.perf_counter()
         heat = np.asarray(out["heatmaps"])
         offsets = None if out["offsets"] is None else np.asarray(out["offsets"])
-        peaks = decode(heat, offsets, out["stride"], THRESHOLD)
+        seen = out.get("visibility")
+        seen = None if seen is None else np.asarray(seen)
+        peaks = decode(heat, offsets, out["stride"], THRESHOLD, visibility=seen)
         r = np.array([ww / w, wh / h])
         uv = (peaks.uv_px[0] + 0.5) / r - 0.5
         t3 = time.perf_counter()
         timing = {"preprocess": t1 - t0, "network": t2 - t1, "decode": t3 - t2}
         ms = {k: 1000 * v for k, v in timing.items()}
-        return Found(uv, peaks.score[0], camera, float(r[0]), ms, grey)
+        return Found(uv, peaks.score[0], camera, float(r[0]), ms, grey, peaks.seen[0])
 
     def locate(self, image: Any, product: Product) -> Location:
         """The unit of type ``product`` in ``image``: a Location (never raises for what
@@ -381,7 +405,8 @@ class Locator:
         t_start = time.perf_counter() if t_start is None else t_start
         timing = dict(found.timing_ms)
         uv, score = found.uv_px, found.score
-        loc = Location(False, "", product.name, uv, score, score > THRESHOLD, timing_ms=timing)
+        loc = Location(False, "", product.name, uv, score, found.found.copy(), timing_ms=timing)
+        loc.seen = found.seen
         t0 = time.perf_counter()
         self._pose(loc, found, product)
         timing["pose"] = 1000 * (time.perf_counter() - t0)
@@ -397,11 +422,11 @@ class Locator:
         camera = found.camera
         seen = [k for k in range(4) if loc.found[k]]
         missing = [
-            CORNER_NAMES[k]
+            CORNER_NAMES[k] + (" (called hidden)" if found.called_hidden[k] else "")
             for k in range(4)
             if not loc.found[k] and CORNER_NAMES[k] not in loc.set_aside_px
         ]
-        if len(seen) == 0:
+        if len(seen) == 0 and not found.called_hidden.any():
             loc.reason = "no unit: no corner found"
             return
         need = 4 if cfg.pose == "pnp" else cfg.min_corners

@@ -41,7 +41,6 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from inference.decode import THRESHOLD
 from inference.edges import HIDDEN_REACH, EdgeView, refine_pose_views
 from inference.locator import (
     LocateConfig,
@@ -267,7 +266,7 @@ class MultiLocator:
             found = self.locators[name].corners(image)
             scale = found.r  # working / full resolution (the same for every camera)
             margin = self.border_px * found.grey.shape[1] / found.camera.width_px
-            ok = (found.score > THRESHOLD) & found.camera.in_image(found.uv_px, margin)
+            ok = found.found & found.camera.in_image(found.uv_px, margin)
             ideal = undistort_pixels(found.uv_px, found.camera.K, found.camera.dist)
             cams[name] = (found, ok, ideal)
             out.corners[name] = [

@@ -2,8 +2,9 @@
 
 The exported graph takes ``image`` (B, 1, H, W) float32 grey in [0, 1], H and W
 multiples of 16 (zero-padded, see models.corner_net.pad_to), with the batch, height and
-width dynamic, and returns ``heatmaps`` (B, 4, H / s, W / s) and, for a network with an
-offset head, ``offsets`` (B, 8, H / s, W / s). The file's metadata records the stride,
+width dynamic, and returns ``heatmaps`` (B, 4, H / s, W / s), for a network with an
+offset head ``offsets`` (B, 8, H / s, W / s), and for one with a visibility head
+``visibility`` (B, 4, H / s, W / s) (models.corner_net). The file's metadata records the stride,
 the network's name and the corner order, so that a runner needs nothing else.
 """
 
@@ -34,16 +35,18 @@ class ExportWrapper(nn.Module):
         super().__init__()
         self.model = model
 
-    def forward(self, image: torch.Tensor) -> torch.Tensor | tuple[torch.Tensor, torch.Tensor]:
+    def forward(self, image: torch.Tensor) -> tuple[torch.Tensor, ...]:
         out = self.model.forward_head(self.model.forward_features(image))
-        if out["offsets"] is None:
-            return out["heatmaps"]
-        return out["heatmaps"], out["offsets"]
+        return tuple(out[name] for name in output_names(self.model))
 
 
 def output_names(model: CornerNet) -> list[str]:
-    """The exported graph's outputs: heatmaps, and offsets where the network has them."""
-    return ["heatmaps", "offsets"] if model.offset is not None else ["heatmaps"]
+    """The exported graph's outputs: heatmaps, then offsets and visibility where the
+    network has those heads."""
+    names = ["heatmaps"]
+    names += ["offsets"] if model.offset is not None else []
+    names += ["visibility"] if model.visibility is not None else []
+    return names
 
 
 def export_onnx(
@@ -103,8 +106,9 @@ def export_onnx(
 class OnnxNetwork:
     """An exported corner network in onnxruntime: images (B, 1, H, W) -> outputs.
 
-    Called like the PyTorch network: returns {"heatmaps", "offsets" (or None), "stride"}
-    as numpy arrays. ``threads``: onnxruntime's intra-op threads (0: its default).
+    Called like the PyTorch network: returns {"heatmaps", "offsets" (or None),
+    "visibility" (or None), "stride"} as numpy arrays. ``threads``: onnxruntime's
+    intra-op threads (0: its default).
     """
 
     def __init__(self, path: Path | str, threads: int = 0) -> None:
@@ -140,7 +144,12 @@ class OnnxNetwork:
                 f"image must be (B, 1, H, W), H and W multiples of {MULTIPLE}; got {x.shape}"
             )
         got = dict(zip(self.outputs, self.session.run(self.outputs, {"image": x}), strict=True))
-        return {"heatmaps": got["heatmaps"], "offsets": got.get("offsets"), "stride": self.stride}
+        return {
+            "heatmaps": got["heatmaps"],
+            "offsets": got.get("offsets"),
+            "visibility": got.get("visibility"),
+            "stride": self.stride,
+        }
 
     def eval(self):  # evaluate() calls model.eval()
         return self
@@ -151,10 +160,8 @@ def largest_difference(model: CornerNet, net: OnnxNetwork, images: torch.Tensor)
     with torch.no_grad():
         ref = model.eval()(images)
     got = net(images.numpy())
-    diff = float(np.max(np.abs(got["heatmaps"] - ref["heatmaps"].numpy())))
-    if ref["offsets"] is not None:
-        diff = max(diff, float(np.max(np.abs(got["offsets"] - ref["offsets"].numpy()))))
-    return diff
+    names = [n for n in ("heatmaps", "offsets", "visibility") if ref[n] is not None]
+    return max(float(np.max(np.abs(got[n] - ref[n].numpy()))) for n in names)
 
 
 #: Largest difference from PyTorch an export may show (issue 5: below 1e-4).

@@ -1,9 +1,10 @@
 """A picture of one locate result: what the network found and what the pose says.
 
 Drawn on the guidance image: each corner found (TL red, TR green, BR blue, BL yellow,
-with its score), the top plate's outline and the object's axes (x red, y green, z blue,
-200 mm) projected from the pose through the camera's lens model, each target's
-position with its name, and a status line (located, or the reason why not).
+with its score; a cross for one set aside or called hidden), the top plate's outline
+and the object's axes (x red, y green, z blue, 200 mm) projected from the pose through
+the camera's lens model, each target's position with its name, and a status line
+(located, or the reason why not).
 """
 
 from __future__ import annotations
@@ -51,6 +52,10 @@ def draw_location(image: np.ndarray, loc: Location, camera_full, product: Produc
             p = loc.uv_px[k]
             cv2.drawMarker(out, _pt(p), CORNER_BGR[k], cv2.MARKER_TILTED_CROSS, 12 * s, 2 * s)
             _text(out, f"{name} set aside", p + np.array([8 * s, 16 * s]), 0.45 * s, CORNER_BGR[k])
+        elif loc.called_hidden[k]:  # found, but the visibility head calls it hidden
+            p = loc.uv_px[k]
+            cv2.drawMarker(out, _pt(p), CORNER_BGR[k], cv2.MARKER_TILTED_CROSS, 12 * s, 2 * s)
+            _text(out, f"{name} hidden", p + np.array([8 * s, 16 * s]), 0.45 * s, CORNER_BGR[k])
         elif loc.found[k]:
             p = loc.uv_px[k]
             cv2.circle(out, _pt(p), 6 * s, CORNER_BGR[k], 2 * s, cv2.LINE_AA)

@@ -706,6 +706,7 @@ def cmd_eval(args: argparse.Namespace) -> dict:
         "false_positive_rate",
         "ms_per_image",
         "top_peak",
+        "visibility",
     ]
     out = {
         "model": str(args.model),

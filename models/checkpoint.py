@@ -26,7 +26,9 @@ def load_checkpoint(path: Path | str) -> tuple[CornerNet, dict]:
     try:
         config = ckpt["config"]
         name, width = config["model"]["name"], config["model"]["width"]
-        model = build_model(name, width=width)
+        # A visibility head is fitted after training (train/visibility.py): its weights
+        # say whether the network has one.
+        model = build_model(name, width=width, visibility="visibility.weight" in ckpt["model"])
     except (KeyError, TypeError, ValueError) as exc:
         first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
         raise CheckpointError(f"{path} is not a corner-network checkpoint ({first})") from None

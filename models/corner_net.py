@@ -18,8 +18,14 @@ models/reference/experiments/fast-2pool.)
 
 Both take (B, 1, H, W) float images in [0, 1] with H and W multiples of 16 (zero-pad
 first, see ``pad_to``) and return a dict: ``heatmaps`` (B, 4, H / s, W / s) in (0, 1),
-``offsets`` (B, 8, H / s, W / s) (x, y per corner, in output cells) or None, and the
-``stride`` s.
+``offsets`` (B, 8, H / s, W / s) (x, y per corner, in output cells) or None,
+``visibility`` (B, 4, H / s, W / s) in (0, 1) or None, and the ``stride`` s.
+
+The visibility head (optional, a 1x1 convolution + sigmoid beside the heatmap head)
+says, at each cell, how likely the corner whose peak lies there is seen rather than
+hidden under something: a network trained with hidden corners spared finds most of
+them, a few pixels off, and the pose must not take them as seen. It is fitted on a
+trained network's features (train/visibility.py), not trained with it.
 """
 
 from __future__ import annotations
@@ -82,6 +88,7 @@ class CornerNet(nn.Module):
         head_channels: int = 32,
         offsets: bool = False,
         n_corners: int = 4,
+        visibility: bool = False,
     ) -> None:
         super().__init__()
         self.stride = stride
@@ -90,6 +97,7 @@ class CornerNet(nn.Module):
         self.head = ConvNormReLU(channels[0], head_channels, k=3)
         self.heatmap = nn.Conv2d(head_channels, n_corners, 1)
         self.offset = nn.Conv2d(head_channels, 2 * n_corners, 1) if offsets else None
+        self.visibility = nn.Conv2d(head_channels, n_corners, 1) if visibility else None
         # Start with every pixel at a background probability of about 0.01 (CornerNet),
         # so the focal loss does not begin by fighting 600k confident mistakes.
         nn.init.constant_(self.heatmap.bias, -4.6)
@@ -101,7 +109,13 @@ class CornerNet(nn.Module):
     def forward_head(self, features: torch.Tensor) -> dict:
         heatmaps = torch.sigmoid(self.heatmap(features))
         offsets = self.offset(features) if self.offset is not None else None
-        return {"heatmaps": heatmaps, "offsets": offsets, "stride": self.stride}
+        seen = torch.sigmoid(self.visibility(features)) if self.visibility is not None else None
+        return {
+            "heatmaps": heatmaps,
+            "offsets": offsets,
+            "visibility": seen,
+            "stride": self.stride,
+        }
 
     def forward(self, image: torch.Tensor) -> dict:
         if image.ndim != 4 or image.shape[1] != 1:
@@ -112,7 +126,7 @@ class CornerNet(nn.Module):
         return self.forward_head(self.forward_features(image))
 
 
-def paper_net(width: int = 16) -> CornerNet:
+def paper_net(width: int = 16, visibility: bool = False) -> CornerNet:
     """The published network at input resolution (three poolings).
 
     One liberty: the head's 3x3 convolution is followed by GroupNorm before its ReLU,
@@ -124,10 +138,11 @@ def paper_net(width: int = 16) -> CornerNet:
         stride=1,
         channels=[c, 2 * c, 2 * c, 4 * c],
         head_channels=c,
+        visibility=visibility,
     )
 
 
-def fast_net(width: int = 16) -> CornerNet:
+def fast_net(width: int = 16, visibility: bool = False) -> CornerNet:
     """Our stride-4 variant with offsets (three poolings, channels c, 2c, 4c, 8c,
     dilated bottleneck).
 
@@ -145,6 +160,7 @@ def fast_net(width: int = 16) -> CornerNet:
         dilations=(1, 2, 4),
         head_channels=c,
         offsets=True,
+        visibility=visibility,
     )
 
 

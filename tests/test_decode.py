@@ -45,6 +45,19 @@ def test_offsets_place_the_corner_inside_its_cell_at_stride_four():
     assert peaks.found[0].tolist() == [True, False, False, False]
 
 
+def test_visibility_is_read_at_each_peak_cell():
+    heat = np.zeros((1, 4, 10, 12), np.float32)
+    heat[0, 0, 3, 5], heat[0, 1, 7, 2], heat[0, 2, 1, 1] = 0.9, 0.95, 0.5
+    vis = np.full_like(heat, 0.9)
+    vis[0, 0, 3, 5], vis[0, 1, 7, 2], vis[0, 1, 3, 5] = 0.2, 0.7, 0.0
+    peaks = decode(heat, None, stride=4, visibility=vis)
+    assert peaks.seen[0, :3].tolist() == pytest.approx([0.2, 0.7, 0.9])
+    assert peaks.found[0].tolist() == [True, True, False, False]  # the heatmaps' call alone
+    assert (decode(heat, None, stride=4).seen == 1).all()  # no head: every corner seen
+    with pytest.raises(ValueError, match="must match"):
+        decode(heat, None, stride=4, visibility=vis[:, :, :5])
+
+
 @pytest.mark.parametrize("stride", [1, 4])
 def test_training_targets_decode_back_to_the_labels(stride):
     """corner_targets -> decode is the identity: at stride 4 through the offsets, at

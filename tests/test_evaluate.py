@@ -37,9 +37,10 @@ def _folder(tmp_path, annotations, n_images=3, names=NAMES, size=(64, 48)):
 class Planted:
     """A stride-4 network that finds, for image i, the corners planted[i] (None: none)."""
 
-    def __init__(self, planted):
+    def __init__(self, planted, seen=None):
         self.planted = planted
         self.seen = 0
+        self.visibility = seen  # per image, (4,) the head's value at each planted peak
 
     def eval(self):
         return self
@@ -48,6 +49,7 @@ class Planted:
         b, _, h, w = images.shape
         heat = np.full((b, 4, h // 4, w // 4), 0.01, np.float32)
         off = np.zeros((b, 8, h // 4, w // 4), np.float32)
+        vis = np.ones_like(heat) if self.visibility is not None else None
         for j in range(b):
             for k, uv in enumerate(self.planted[self.seen + j]):
                 if uv is None:
@@ -56,8 +58,10 @@ class Planted:
                 c = np.floor(xy + 0.5).astype(int)
                 heat[j, k, c[1], c[0]] = 0.95
                 off[j, 2 * k : 2 * k + 2, c[1], c[0]] = xy - c
+                if vis is not None:
+                    vis[j, k, c[1], c[0]] = self.visibility[self.seen + j][k]
         self.seen += b
-        return {"heatmaps": heat, "offsets": off, "stride": 4}
+        return {"heatmaps": heat, "offsets": off, "visibility": vis, "stride": 4}
 
 
 KP0 = [[10, 10, 2], [50, 10, 2], [50, 38, 2], [10, 38, 2]]  # ref |BL - TR| = 48.3 px
@@ -84,6 +88,26 @@ def test_evaluate_counts_misses_false_corners_and_false_positives(tmp_path):
     assert r["mean_error_px"] == pytest.approx(0.2 / 6, abs=1e-4)
     # Whatever the score, the top peaks: image 0's BL peak sits at the fill's argmax.
     assert r["top_peak"]["pckm"]["0.005"] == pytest.approx(6 / 7)
+
+
+def test_a_visibility_head_is_judged_on_the_corners_found_but_does_not_change_them(tmp_path):
+    data = CocoCorners(_folder(tmp_path, [(0, KP0), (1, KP1)]))
+    planted = [
+        [(10.0, 10.0), (50.0, 10.0), (50.0, 38.0), (10.0, 38.0)],
+        [(12.0, 8.0), (52.0, 8.0), (52.0, 36.0), (12.0, 36.0)],  # the hidden TR found
+        [None] * 4,
+    ]
+    seen = [[0.9, 0.9, 0.3, 0.9], [0.9, 0.2, 0.9, 0.9], [1.0] * 4]  # BR of 0 wrongly hidden
+    plain = evaluate(Planted(planted), data)
+    r = evaluate(Planted(planted, seen), data)
+    assert plain["visibility"] is None
+    assert r["visibility"] == {
+        "hidden_called": 1.0,
+        "visible_called": pytest.approx(1 / 7),
+        "n_hidden_found": 1,
+        "n_visible_found": 7,
+    }
+    assert r["pckm"] == plain["pckm"] and r["miss_rate"] == plain["miss_rate"] == 0.0
 
 
 def test_reference_length_falls_back_to_the_other_diagonal():

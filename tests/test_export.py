@@ -10,6 +10,7 @@ import torch
 from inference import network
 from inference.network import ExportError, OnnxNetwork, export_checked, export_onnx
 from mixline.cli import main as mixline
+from models.checkpoint import load_checkpoint
 from models.corner_net import fast_net, paper_net
 
 
@@ -95,6 +96,27 @@ def test_export_cli_and_bad_files(tmp_path, capsys):
         assert mixline(argv) == 2
         err = capsys.readouterr().err.strip().splitlines()
         assert len(err) == 1 and err[0].startswith("mixline: error:"), argv
+
+
+def test_a_visibility_head_is_exported_and_loaded_with_its_checkpoint(tmp_path):
+    torch.manual_seed(3)
+    model = fast_net(8, visibility=True).eval()
+    config = {"model": {"name": "fast", "width": 8}, "target": {"sigma_cells": 1.0}}
+    torch.save({"model": model.state_dict(), "config": config}, tmp_path / "c.pt")
+    loaded, _ = load_checkpoint(tmp_path / "c.pt")
+    assert loaded.visibility is not None
+    x = torch.rand(1, 1, 64, 96)
+    with torch.no_grad():
+        np.testing.assert_array_equal(loaded(x)["visibility"], model(x)["visibility"])
+    out = export_checked(tmp_path / "c.pt", tmp_path / "m.onnx")
+    assert out["outputs"] == ["heatmaps", "offsets", "visibility"]
+    got = OnnxNetwork(tmp_path / "m.onnx")(x.numpy())
+    with torch.no_grad():
+        ref = model(x)
+    np.testing.assert_allclose(got["visibility"], ref["visibility"].numpy(), atol=1e-5)
+    np.testing.assert_allclose(got["heatmaps"], ref["heatmaps"].numpy(), atol=1e-5)
+    plain = OnnxNetwork(export_onnx(fast_net(8), tmp_path / "n.onnx", (64, 96), "fast"))
+    assert plain(x.numpy())["visibility"] is None  # a network without a head
 
 
 def test_int8_quantization_keeps_the_metadata_and_stays_close(tmp_path):

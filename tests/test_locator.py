@@ -32,12 +32,14 @@ WORK = scaled_camera(CELL.guidance, 0.25)  # 648 x 486
 
 class PeaksAt:
     """A stride-4 network whose heatmaps peak exactly at given working-resolution
-    pixels (None: that corner is not seen)."""
+    pixels (None: that corner is not seen); with ``seen`` (4,), a visibility head whose
+    value is seen[k] at corner k's peak cell and 1 elsewhere."""
 
     stride = 4
 
-    def __init__(self, uv_px):
+    def __init__(self, uv_px, seen=None):
         self.uv_px = uv_px
+        self.seen = seen
         self.calls = []
 
     def __call__(self, x):
@@ -45,6 +47,7 @@ class PeaksAt:
         b, _, h, w = x.shape
         heat = np.full((b, 4, h // 4, w // 4), 0.01, np.float32)
         off = np.zeros((b, 8, h // 4, w // 4), np.float32)
+        vis = np.ones_like(heat) if self.seen is not None else None
         for k, uv in enumerate(self.uv_px):
             if uv is None:
                 continue
@@ -52,7 +55,9 @@ class PeaksAt:
             cell = np.floor(xy + 0.5).astype(int)
             heat[:, k, cell[1], cell[0]] = 0.97
             off[:, 2 * k : 2 * k + 2, cell[1], cell[0]] = xy - cell
-        return {"heatmaps": heat, "offsets": off, "stride": 4}
+            if self.seen is not None:
+                vis[:, k, cell[1], cell[0]] = self.seen[k]
+        return {"heatmaps": heat, "offsets": off, "visibility": vis, "stride": 4}
 
 
 def _unit(product=LARGE, xy=(150.0, -120.0), yaw_deg=28.0, tilt_deg=0.0):
@@ -155,6 +160,32 @@ def test_missing_corners():
     assert strict.targets == []
     none = Locator(CELL, PeaksAt([None] * 4)).locate(_blank(), LARGE)
     assert not none.located and none.reason.startswith("no unit") and none.targets == []
+
+
+def test_a_corner_the_visibility_head_calls_hidden_is_not_used():
+    T = _unit()
+    uv = list(_seen(T))
+    without = Locator(CELL, PeaksAt([*uv[:3], None]), LocateConfig(pose="auto"))
+    without = without.locate(_blank(), LARGE)
+    head = PeaksAt(uv, seen=[0.9, 0.6, 0.5, 0.1])  # BL under 0.5: hidden; BR at it: seen
+    loc = Locator(CELL, head, LocateConfig(pose="auto")).locate(_blank(), LARGE)
+    assert loc.found.tolist() == [True, True, True, False]
+    assert loc.located and loc.pose_method == "plane" == without.pose_method
+    assert "BL (called hidden) not found" in loc.reason
+    np.testing.assert_allclose(loc.T_eth_object, without.T_eth_object, atol=1e-9)
+    bl = loc.to_json()["corners"][3]
+    assert bl["called_hidden"] and not bl["found"] and bl["seen"] == pytest.approx(0.1)
+    assert loc.to_json()["corners"][2]["seen"] == pytest.approx(0.5)
+    # The overlay marks it with a cross (centre in BL's colour), as a corner set aside.
+    p = tuple(np.round(uv[3]).astype(int))
+    assert draw_location(_blank(), loc, WORK, LARGE)[p[1], p[0]].tolist() == list(CORNER_BGR[3])
+    assert draw_location(_blank(), without, WORK, LARGE)[p[1], p[0]].tolist() != list(CORNER_BGR[3])
+    # Four corners all called hidden: something is there, not "no unit".
+    none = Locator(CELL, PeaksAt(uv, seen=[0.2] * 4)).locate(_blank(), LARGE)
+    assert not none.located and none.targets == []
+    assert none.reason == "corners not found: " + ", ".join(
+        f"{n} (called hidden)" for n in ("TL", "TR", "BR", "BL")
+    )
 
 
 def test_the_outline_places_a_unit_from_three_corners_not_from_two():

@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from inference.decode import THRESHOLD, decode
+from inference.decode import SEEN, THRESHOLD, Peaks, decode
 from inference.network import OnnxNetwork
 from models.checkpoint import load_checkpoint
 from models.corner_net import pad_to
@@ -21,17 +21,17 @@ from train.metrics import corner_errors, pck_ap, reference_lengths
 
 
 @torch.no_grad()
-def predict(
-    model, images: torch.Tensor, sigma_cells: float | None = None
-) -> tuple[dict, np.ndarray, np.ndarray, np.ndarray]:
-    """images (B, 1, H, W) -> (raw outputs, uv_px (B, 4, 2), found (B, 4), score (B, 4)).
-    sigma_cells: the training targets' width (decoding without offsets; default: the
-    model's ``sigma_cells`` attribute if it has one)."""
+def predict(model, images: torch.Tensor, sigma_cells: float | None = None) -> tuple[dict, Peaks]:
+    """images (B, 1, H, W) -> (raw outputs, their Peaks). sigma_cells: the training
+    targets' width (decoding without offsets; default: the model's ``sigma_cells``
+    attribute if it has one)."""
     out = model(pad_to(images))
     offsets = np.asarray(out["offsets"]) if out["offsets"] is not None else None
+    seen = out.get("visibility")
+    seen = np.asarray(seen) if seen is not None else None
     sigma = sigma_cells if sigma_cells is not None else getattr(model, "sigma_cells", None)
-    peaks = decode(np.asarray(out["heatmaps"]), offsets, out["stride"], THRESHOLD, sigma)
-    return out, peaks.uv_px, peaks.found, peaks.score
+    heat = np.asarray(out["heatmaps"])
+    return out, decode(heat, offsets, out["stride"], THRESHOLD, sigma, visibility=seen)
 
 
 @torch.no_grad()
@@ -54,23 +54,25 @@ def evaluate(
     ms_per_image (one image at a time, network and decoding, median over the first
     ``timed_images`` after two warm-up runs; None if 0); top_peak: PCKm and median error
     of each heatmap's top peak whatever its score (localisation alone, for networks
-    not yet confident); and per-image pred_uv, found, score, errors (for galleries).
+    not yet confident); visibility: what the network's visibility head calls the corners
+    found (_visibility_figures; None without a head: found is the heatmaps' call either
+    way); and per-image pred_uv, found, score, errors (for galleries).
     """
     model.eval()
     n = len(dataset) if limit is None else min(limit, len(dataset))
     if n == 0:
         raise DataError(f"no images to evaluate in {dataset.root}")
-    uv_all, found_all, score_all, losses = [], [], [], []
+    peaks, losses, has_head = [], [], False
     for start in range(0, n, batch):
         images, kp = collate([dataset[i] for i in range(start, min(start + batch, n))])
-        out, uv, found, score = predict(model, images, sigma_cells)
+        out, p = predict(model, images, sigma_cells)
         if loss_fn is not None:
             losses.append(float(loss_fn(out, kp)["total"]))
-        uv_all.append(uv)
-        found_all.append(found)
-        score_all.append(score)
-    uv = np.concatenate(uv_all)
-    found = np.concatenate(found_all)
+        peaks.append(p)
+        has_head = out.get("visibility") is not None
+    uv = np.concatenate([p.uv_px for p in peaks])
+    found = np.concatenate([p.found for p in peaks])
+    called_hidden = found & (np.concatenate([p.seen for p in peaks]) < SEEN)
     kp = dataset.keypoints[:n]
     has_unit = dataset.has_unit[:n]
     err = corner_errors(uv, found, kp)
@@ -97,10 +99,33 @@ def evaluate(
             "pckm": localisation["pckm"],
             "median_error_px": float(np.median(any_finite)) if any_finite.size else None,
         },
+        "visibility": _visibility_figures(called_hidden, found, visible, hidden)
+        if has_head
+        else None,
         "errors": err,
         "pred_uv": uv,
         "found": found,
-        "score": np.concatenate(score_all),
+        "score": np.concatenate([p.score for p in peaks]),
+    }
+
+
+def _visibility_figures(called_hidden, found, visible, hidden) -> dict:
+    """What a visibility head calls the corners found (all (N, 4) bool): hidden_called,
+    the share of hidden corners found that it calls hidden (the pose is kept from them);
+    visible_called, the share of visible corners found that it calls hidden (lost to the
+    pose); with the counts."""
+
+    def share(group):
+        n = int((found & group).sum())
+        return (float((called_hidden & group).sum() / n) if n else None), n
+
+    hidden_called, n_hidden = share(hidden)
+    visible_called, n_visible = share(visible)
+    return {
+        "hidden_called": hidden_called,
+        "visible_called": visible_called,
+        "n_hidden_found": n_hidden,
+        "n_visible_found": n_visible,
     }
 
 

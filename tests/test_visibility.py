@@ -1,0 +1,113 @@
+"""Fitting a network's visibility head (train/visibility.py) on hand-made features."""
+
+import numpy as np
+import pytest
+import torch
+
+from inference.decode import SEEN
+from models.corner_net import fast_net
+from train.visibility import (
+    VisibilityError,
+    corner_cells,
+    fit_logistic,
+    fit_weights,
+    hidden_logits,
+    operating_threshold,
+    roc_area,
+    with_head,
+)
+
+
+def _features(n=2000, seed=0, noise=True):
+    """Features (n, 3) in units far from standard (x0 = 5 + 10 z0, x1 = 0.1 z1, x2 = z2
+    for z standard normal), and hidden drawn from the logistic model whose logit is
+    2 z0 + z1 - 0.3 = 0.2 x0 + 10 x1 - 1.3 (noise=False: hidden where that is > 0)."""
+    rng = np.random.default_rng(seed)
+    z = rng.standard_normal((n, 3))
+    X = z * [10.0, 0.1, 1.0] + [5.0, 0.0, 0.0]
+    logit = 2 * z[:, 0] + z[:, 1] - 0.3
+    if noise:
+        logit = logit + rng.logistic(size=n)
+    return X, logit > 0
+
+
+def test_fit_logistic_recovers_the_model_in_the_features_own_units():
+    X, hidden = _features(40000)
+    w, b = fit_logistic(X, hidden, l2=0.0)
+    # Each weight within 5 % of its feature's scale (x0: 0.2, x1: 10, x2: 1).
+    assert np.all(np.abs(w - [0.2, 10.0, 0.0]) < 0.05 * np.array([0.2, 10.0, 1.0]))
+    # The hidden class weighed by visible / hidden adds the log of that to the intercept.
+    balance = np.mean(~hidden) / np.mean(hidden)
+    assert b == pytest.approx(-1.3 + np.log(balance), abs=0.06)
+
+
+def test_fit_logistic_needs_both_kinds():
+    X, _ = _features(50)
+    with pytest.raises(VisibilityError, match="both kinds"):
+        fit_logistic(X, np.zeros(50, bool))
+
+
+def test_roc_area_by_hand():
+    # Positives 0.9, 0.5 over negatives 0.1, 0.5: 1 + 1 + 1 + one tie (half) of 4 pairs.
+    z, y = [0.9, 0.1, 0.5, 0.5], [True, False, True, False]
+    assert roc_area(z, y) == pytest.approx(3.5 / 4)
+    assert roc_area([0.0, 1.0], [False, True]) == 1.0
+    with pytest.raises(VisibilityError):
+        roc_area([0.3], [True])
+
+
+def test_the_operating_threshold_calls_the_asked_share_hidden():
+    z = np.arange(10.0)
+    t = operating_threshold(z, 0.9)
+    assert np.mean(z >= t) == pytest.approx(0.9)
+    with pytest.raises(VisibilityError, match="no hidden"):
+        operating_threshold(np.array([]), 0.9)
+
+
+def test_per_corner_weights_fit_each_corner_on_its_own():
+    X, hidden = _features(4000, noise=False)
+    corner = np.arange(4000) % 4
+    flip = corner == 2  # corner BR's rule is the other way round
+    hidden = np.where(flip, ~hidden, hidden)
+    W, b = fit_weights(X, hidden, corner, shared=False)
+    z = hidden_logits(W, b, X, corner)
+    assert np.mean((z > 0) == hidden) > 0.98
+    assert W[2] @ W[0] < 0
+    Ws, bs = fit_weights(X, hidden, corner, shared=True)
+    assert (Ws == Ws[0]).all() and (bs == bs[0]).all()
+    assert roc_area(hidden_logits(Ws, bs, X, corner), hidden) < roc_area(z, hidden)
+
+
+def test_the_head_gives_the_fitted_rule_with_its_operating_point_at_seen():
+    torch.manual_seed(0)
+    model = fast_net(8).eval()
+    rng = np.random.default_rng(1)
+    W, b = rng.standard_normal((4, 8)), rng.standard_normal(4)
+    out = with_head(model, "fast", 8, W, b, threshold=0.7)
+    x = torch.rand(1, 1, 64, 96)
+    with torch.no_grad():
+        f = model.forward_features(x)[0].numpy()  # (8, 16, 24)
+        got, ref = out(x), model(x)
+    z = np.einsum("kc,chw->khw", W, f) + b[:, None, None]  # the hidden logits
+    np.testing.assert_allclose(got["visibility"][0], 1 / (1 + np.exp(z - 0.7)), atol=1e-5)
+    called = got["visibility"][0].numpy() < SEEN
+    np.testing.assert_array_equal(called, z > 0.7)
+    np.testing.assert_array_equal(got["heatmaps"], ref["heatmaps"])  # the rest unchanged
+    np.testing.assert_array_equal(got["offsets"], ref["offsets"])
+
+
+def test_corner_cells_of_a_resized_image():
+    # Full resolution at r = 0.25: pixel 86 -> working (86.5) 0.25 - 0.5 = 21.125 -> cell 5.
+    cells = corner_cells(np.array([[86.0, 10.0], [-3.0, 4000.0]]), 0.25, 4, (30, 40))
+    assert cells.tolist() == [[5, 0], [0, 29]]  # the second clipped into the map
+
+
+def test_the_command_line_turns_faults_into_one_line(tmp_path, capsys):
+    from train.visibility import main
+
+    base = ["--fit", str(tmp_path), "--calibrate", str(tmp_path), "--out", str(tmp_path / "o.pt")]
+    assert main(["--checkpoint", str(tmp_path / "none.pt"), *base]) == 2
+    assert main(["--checkpoint", str(tmp_path / "none.pt"), "--recall", "1.5", *base]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err[0].startswith("visibility: no checkpoint file") and "recall" in err[1]
+    assert not (tmp_path / "o.pt").exists()
