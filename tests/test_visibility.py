@@ -15,6 +15,7 @@ from train.visibility import (
     operating_threshold,
     roc_area,
     with_head,
+    write_checkpoint,
 )
 
 
@@ -39,6 +40,19 @@ def test_fit_logistic_recovers_the_model_in_the_features_own_units():
     # The hidden class weighed by visible / hidden adds the log of that to the intercept.
     balance = np.mean(~hidden) / np.mean(hidden)
     assert b == pytest.approx(-1.3 + np.log(balance), abs=0.06)
+
+
+def test_a_feature_that_hardly_varies_gets_no_outsized_weight():
+    # x1 varies by 0.001 at the fit's corners and follows the label as closely as x0 does;
+    # scaled to unit variance on its own it would take a weight 1000 times x0's.
+    rng = np.random.default_rng(2)
+    hidden = rng.random(4000) < 0.2
+    signal = np.where(hidden, 1.0, -1.0)
+    X = np.stack(
+        [signal + rng.standard_normal(4000), 0.001 * (signal + rng.standard_normal(4000))], 1
+    )
+    w, _ = fit_logistic(X, hidden)
+    assert abs(w[1]) < abs(w[0])
 
 
 def test_fit_logistic_needs_both_kinds():
@@ -66,6 +80,7 @@ def test_the_operating_threshold_calls_the_asked_share_hidden():
 
 def test_per_corner_weights_fit_each_corner_on_its_own():
     X, hidden = _features(4000, noise=False)
+    X = (X - [5.0, 0.0, 0.0]) / [10.0, 0.1, 1.0]  # features of one scale, as a layer's
     corner = np.arange(4000) % 4
     flip = corner == 2  # corner BR's rule is the other way round
     hidden = np.where(flip, ~hidden, hidden)
@@ -111,3 +126,20 @@ def test_the_command_line_turns_faults_into_one_line(tmp_path, capsys):
     err = capsys.readouterr().err.strip().splitlines()
     assert err[0].startswith("visibility: no checkpoint file") and "recall" in err[1]
     assert not (tmp_path / "o.pt").exists()
+
+
+def test_the_fitted_checkpoint_keeps_its_source_and_loads_with_the_head(tmp_path):
+    from models.checkpoint import load_checkpoint
+
+    torch.manual_seed(0)
+    model = fast_net(8)
+    config = {"model": {"name": "fast", "width": 8}, "target": {"sigma_cells": 1.0}}
+    torch.save({"model": model.state_dict(), "config": config, "epoch": 7}, tmp_path / "s.pt")
+    head = with_head(model, "fast", 8, np.ones((4, 8)), np.zeros(4), threshold=0.0)
+    out = tmp_path / "a" / "b" / "c.pt"  # folders that do not exist yet
+    write_checkpoint(tmp_path / "s.pt", head, {"recall": 0.9}, out)
+    loaded, got_config = load_checkpoint(out)
+    assert loaded.visibility is not None and got_config == config
+    saved = torch.load(out, weights_only=True)
+    assert saved["epoch"] == 7 and saved["visibility"]["recall"] == 0.9
+    assert saved["visibility"]["checkpoint"] == str(tmp_path / "s.pt")

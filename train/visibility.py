@@ -105,15 +105,21 @@ def gather(locator: Locator, net: KeepFeatures, roots: list[Path], catalogue, de
 
 def fit_logistic(X: np.ndarray, y: np.ndarray, l2: float = 1e-3) -> tuple[np.ndarray, float]:
     """Logistic regression of y (N,) bool on X (N, C), the positives weighed by
-    (negatives / positives), on standardised features with an L2 penalty l2; -> (w (C,),
-    b) in X's own units: logit = X @ w + b."""
+    (negatives / positives), with an L2 penalty l2 on the features centred and divided
+    by one common scale (their overall standard deviation); -> (w (C,), b) in X's own
+    units: logit = X @ w + b.
+
+    One scale, not one per feature: the head's features share units (one normalised,
+    rectified layer), and a feature that hardly varies at corners, scaled up to unit
+    variance, took a weight 50 times the others' (ft8: 60), which swings the head
+    wherever that feature wakes up away from the corners."""
     n_pos = int(np.sum(y))
     if n_pos == 0 or n_pos == len(y):
         raise VisibilityError(
             f"{n_pos} of {len(y)} corners found are hidden: both kinds are needed "
             "(render the fit sets with occluders: scene.occluder_probability=1.0)"
         )
-    mu, sd = X.mean(0), X.std(0) + 1e-6
+    mu, sd = X.mean(0), float(X.std()) + 1e-12
     x = torch.tensor((X - mu) / sd, dtype=torch.float64)
     t = torch.tensor(y, dtype=torch.float64)
     w = torch.zeros(X.shape[1], dtype=torch.float64, requires_grad=True)
@@ -222,6 +228,16 @@ def fit_visibility_head(
     return with_head(model, name, width, W, b, threshold), config, record
 
 
+def write_checkpoint(source: Path, model: CornerNet, record: dict, out: Path) -> None:
+    """``source``'s checkpoint (its config, optimizer, epoch) with ``model``'s weights and
+    the fit's ``record`` as "visibility", written atomically to ``out`` (folders made)."""
+    ckpt = torch.load(source, map_location="cpu", weights_only=True)
+    ckpt["model"] = model.state_dict()
+    ckpt["visibility"] = record | {"checkpoint": str(source)}
+    Path(out).parent.mkdir(parents=True, exist_ok=True)
+    save_checkpoint(Path(out), ckpt)
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--checkpoint", type=Path, required=True, help="a trained network (.pt)")
@@ -240,13 +256,14 @@ def main(argv: list[str] | None = None) -> int:
         model, _, record = fit_visibility_head(
             args.checkpoint, args.fit, args.calibrate, args.recall, args.shared
         )
-        ckpt = torch.load(args.checkpoint, map_location="cpu", weights_only=True)
     except (VisibilityError, CheckpointError, AccuracyError, ConfigError) as exc:
         print(f"visibility: {exc}", file=sys.stderr)
         return 2
-    ckpt["model"] = model.state_dict()
-    ckpt["visibility"] = record | {"checkpoint": str(args.checkpoint)}
-    save_checkpoint(args.out, ckpt)
+    try:
+        write_checkpoint(args.checkpoint, model, record, args.out)
+    except OSError as exc:
+        print(f"visibility: cannot write {args.out}: {exc.strerror or exc}", file=sys.stderr)
+        return 2
     areas = ", ".join(f"{k} {v:.3f}" for k, v in record["roc_area"].items())
     print(
         f"visibility head ({record['weights']}; ROC area on the calibration sets: {areas}): "

@@ -11,18 +11,6 @@ data:
       config: /work/main/configs/synth.yaml
       workers: 2
     pixel_origin: centre
-  - path: data/train2
-    weight: 2.0
-    synth:
-      n: 10000
-      seed: 20
-      config: /work/main/configs/synth.yaml
-      workers: 2
-    pixel_origin: centre
-  - path: data/hard
-    weight: 1.5
-    synth: null
-    pixel_origin: centre
   val:
     path: data/val
     weight: 1.0
@@ -32,19 +20,17 @@ data:
       config: /work/main/configs/synth.yaml
       workers: 2
     pixel_origin: centre
-  epoch_samples: 2500
+  epoch_samples: 5000
   val_samples: null
 target:
-  sigma_cells: 3.0
+  sigma_cells: 1.0
   offset_weight: 1.0
   positives: around
-  positive_weight: 3.0
-  hidden: spared
 optim:
-  lr: 0.000125
+  lr: 0.001
   batch: 8
-  epochs: 8
-  plateau_patience: 3
+  epochs: 40
+  plateau_patience: 2
   plateau_factor: 0.5
   grad_clip: 10.0
 augment:
@@ -63,6 +49,6 @@ augment:
   - 1.0
   flip: false
 run:
-  out: runs/ft8
+  out: runs/fast
   seed: 0
   threads: 2
