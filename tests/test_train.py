@@ -125,6 +125,21 @@ def test_a_run_starts_from_another_runs_weights(tiny, tmp_path, capsys):
     assert all(
         torch.allclose(before[k].float(), after["model"][k].float(), atol=1e-6) for k in before
     )
+    # From a network with a visibility head: the head is left out (training changes the
+    # features it reads), the rest is loaded.
+    from models.corner_net import fast_net
+    from train.visibility import with_head, write_checkpoint
+
+    base = fast_net(8)
+    base.load_state_dict(before)
+    model = with_head(base, "fast", 8, np.ones((4, 8)), np.zeros(4), threshold=0.0)
+    write_checkpoint(first / "last.pt", model, {"recall": 0.9}, tmp_path / "head.pt")
+    capsys.readouterr()
+    train(_cfg(tiny, tmp_path / "from_head", epochs=1, lr=1e-9), init=tmp_path / "head.pt")
+    assert "visibility head is left out" in capsys.readouterr().out
+    again = torch.load(tmp_path / "from_head" / "last.pt", weights_only=True)["model"]
+    assert set(again) == set(before)
+    assert all(torch.allclose(before[k].float(), again[k].float(), atol=1e-6) for k in before)
     fresh = tmp_path / "fresh"
     train(_cfg(tiny, fresh, epochs=1, lr=1e-9))
     assert float(_rows(tuned)[0]["val_loss"]) < float(_rows(fresh)[0]["val_loss"])

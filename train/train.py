@@ -97,15 +97,26 @@ def load_checkpoint_state(path: Path) -> dict:
 
 def load_init_weights(model: torch.nn.Module, path: Path, cfg: TrainConfig) -> None:
     """Load the weights of checkpoint ``path`` into ``model`` (built by ``cfg``);
-    TrainError if it holds another network (name or width) or no weights."""
+    TrainError if it holds another network (name or width) or no weights.
+
+    A visibility head (models.corner_net) is left behind: it reads the features of the
+    network it was fitted on, which training changes; fit it again afterwards
+    (train/visibility.py)."""
     ckpt = load_checkpoint_state(path)
     saved = ckpt.get("config", {}).get("model", {}) if isinstance(ckpt, dict) else {}
     want = cfg.model.model_dump()
     if saved and any(saved.get(k) != v for k, v in want.items()):
         raise TrainError(f"--init: {path} holds model {saved}, the config asks for {want}")
     try:
-        model.load_state_dict(ckpt["model"])
-    except (KeyError, TypeError, RuntimeError) as exc:
+        state = {k: v for k, v in ckpt["model"].items() if not k.startswith("visibility.")}
+        if len(state) < len(ckpt["model"]):
+            print(
+                f"--init: {path}'s visibility head is left out: fit one again after "
+                "training (train/visibility.py)",
+                flush=True,
+            )
+        model.load_state_dict(state)
+    except (KeyError, TypeError, RuntimeError, AttributeError) as exc:
         raise TrainError(f"--init: {path} holds no weights for model {want} ({exc})") from None
 
 
