@@ -37,6 +37,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, replace
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -47,11 +48,21 @@ from mixline.config import Catalogue, Product
 from mixline.identify import identify
 from mixline.robot import reached_flange
 
+if TYPE_CHECKING:
+    from inference.locator import Found
+
 #: The name of the result with the belt running (CellSim.trial).
 BELT = "belt"
 #: The sticker's face lies this far outside the target's (data_synth.meshes.sticker_parts):
 #: the target's origin is this far along the sticker's z.
 STICKER_DEPTH_MM = 1.2
+
+
+def exact_corners(found: Found, exact_px: np.ndarray) -> Found:
+    """``found`` with the network's corners replaced by the exact ones, (4, 2) in the
+    image's pixels: every one found and seen (the error budget's corners-off runs; the
+    network's visibility head does not judge corners it did not find)."""
+    return replace(found, uv_px=np.asarray(exact_px, float), score=np.ones(4), seen=np.ones(4))
 
 
 class CellSimError(ValueError):
@@ -551,7 +562,7 @@ class CellSim:
             }
         clock = clock or _Clock(None, rng)
         locator = self.locators[(sources.calibration, sources.pose)]
-        corners = found if sources.corners else replace(found, uv_px=exact, score=np.ones(4))
+        corners = found if sources.corners else exact_corners(found, exact)
         loc = locator.from_corners(corners, seen)
         out = {"located": loc.located, "reason": loc.reason, "targets": []}
         # The whole pipeline's time: the network's stages (run once for every set of

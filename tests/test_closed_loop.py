@@ -394,3 +394,25 @@ def test_the_error_map_marks_each_unit_where_it_stood():
     assert image[a[1], a[0]].tolist() == image[b[1], b[0]].tolist()
     corrected = error_map(records, CELL.guidance, T_eth_belt, CELL.usable_area_mm, key="corrected")
     assert corrected.shape == image.shape
+
+
+def test_the_budgets_exact_corners_are_all_used_whatever_the_visibility_head_said():
+    from inference.locator import Found
+    from mixline.closed_loop import exact_corners
+
+    camera = CELL.guidance
+    found = Found(
+        np.zeros((4, 2)),
+        np.array([0.95, 0.3, 0.9, 0.9]),  # TR not found by the heatmaps
+        camera,
+        0.25,
+        {},
+        np.zeros((8, 8), np.float32),
+        np.array([0.9, 0.9, 0.1, 0.9]),  # BR called hidden by the head
+    )
+    assert found.found.tolist() == [True, False, False, True]
+    exact = np.arange(8.0).reshape(4, 2)
+    out = exact_corners(found, exact)
+    assert out.found.tolist() == [True] * 4 and not out.called_hidden.any()
+    np.testing.assert_array_equal(out.uv_px, exact)
+    assert out.camera is camera and out.r == 0.25
