@@ -33,6 +33,12 @@ THRESHOLD = 0.8
 SEEN = 0.5
 
 
+def called_hidden(score: np.ndarray, seen: np.ndarray) -> np.ndarray:
+    """bool, score's shape: found by the heatmaps (score > THRESHOLD) but called hidden
+    by the visibility head (seen < SEEN). The pipeline uses the rest of those found."""
+    return (np.asarray(score) > THRESHOLD) & (np.asarray(seen) < SEEN)
+
+
 @dataclass(frozen=True)
 class Peaks:
     """uv_px (B, 4, 2) corner positions in input pixels, score (B, 4) peak heights,
@@ -96,8 +102,10 @@ def decode(
     uv = np.zeros((B, C, 2))
     score = np.zeros((B, C))
     seen = np.ones((B, C))
-    if visibility is not None and np.shape(visibility) != heatmaps.shape:
-        raise ValueError(f"visibility {np.shape(visibility)} must match heatmaps {heatmaps.shape}")
+    if visibility is not None:
+        visibility = np.asarray(visibility)
+        if visibility.shape != heatmaps.shape:
+            raise ValueError(f"visibility {visibility.shape} must match heatmaps {heatmaps.shape}")
     for b in range(B):
         for k in range(C):
             hm = heatmaps[b, k]

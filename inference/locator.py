@@ -34,7 +34,7 @@ import cv2
 import numpy as np
 from pydantic import Field
 
-from inference.decode import SEEN, THRESHOLD, decode
+from inference.decode import THRESHOLD, called_hidden, decode
 from inference.edges import EDGES, HIDDEN_REACH, EdgeFit, refine_pose
 from inference.pose import (
     PoseError,
@@ -155,13 +155,13 @@ class Found:
     @property
     def found(self) -> np.ndarray:
         """(4,) bool: the score beats the threshold and the corner is called seen."""
-        return (self.score > THRESHOLD) & (self.seen >= SEEN)
+        return (self.score > THRESHOLD) & ~self.called_hidden
 
     @property
     def called_hidden(self) -> np.ndarray:
         """(4,) bool: the score beats the threshold but the visibility head calls the
         corner hidden (under something: the peak is not the corner)."""
-        return (self.score > THRESHOLD) & (self.seen < SEEN)
+        return called_hidden(self.score, self.seen)
 
 
 @dataclass
@@ -200,7 +200,7 @@ class Location:
     @property
     def called_hidden(self) -> np.ndarray:
         """(4,) bool: found by the heatmaps, but the visibility head calls it hidden."""
-        return (self.score > THRESHOLD) & (self.seen < SEEN)
+        return called_hidden(self.score, self.seen)
 
     def to_json(self) -> dict:
         """The result as plain JSON types (README: the locate schema)."""
@@ -356,9 +356,7 @@ class Locator:
         t2 = time.perf_counter()
         heat = np.asarray(out["heatmaps"])
         offsets = None if out["offsets"] is None else np.asarray(out["offsets"])
-        seen = out.get("visibility")
-        seen = None if seen is None else np.asarray(seen)
-        peaks = decode(heat, offsets, out["stride"], THRESHOLD, visibility=seen)
+        peaks = decode(heat, offsets, out["stride"], THRESHOLD, visibility=out.get("visibility"))
         r = np.array([ww / w, wh / h])
         uv = (peaks.uv_px[0] + 0.5) / r - 0.5
         t3 = time.perf_counter()
@@ -405,8 +403,9 @@ class Locator:
         t_start = time.perf_counter() if t_start is None else t_start
         timing = dict(found.timing_ms)
         uv, score = found.uv_px, found.score
-        loc = Location(False, "", product.name, uv, score, found.found.copy(), timing_ms=timing)
-        loc.seen = found.seen
+        loc = Location(
+            False, "", product.name, uv, score, found.found, timing_ms=timing, seen=found.seen
+        )
         t0 = time.perf_counter()
         self._pose(loc, found, product)
         timing["pose"] = 1000 * (time.perf_counter() - t0)

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import torch
 
-from models.corner_net import CornerNet, build_model
+from models.corner_net import CornerNet, build_model, has_visibility_head
 
 
 class CheckpointError(ValueError):
@@ -28,8 +28,8 @@ def load_checkpoint(path: Path | str) -> tuple[CornerNet, dict]:
         name, width = config["model"]["name"], config["model"]["width"]
         # A visibility head is fitted after training (train/visibility.py): its weights
         # say whether the network has one.
-        model = build_model(name, width=width, visibility="visibility.weight" in ckpt["model"])
-    except (KeyError, TypeError, ValueError) as exc:
+        model = build_model(name, width=width, visibility=has_visibility_head(ckpt["model"]))
+    except (KeyError, TypeError, ValueError, AttributeError) as exc:
         first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
         raise CheckpointError(f"{path} is not a corner-network checkpoint ({first})") from None
     try:

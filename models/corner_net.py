@@ -164,6 +164,17 @@ def fast_net(width: int = 16, visibility: bool = False) -> CornerNet:
     )
 
 
+def without_visibility_head(state: dict) -> dict:
+    """A CornerNet state dict without the visibility head's weights (the head reads the
+    features of the network it was fitted on: a new fit, or training, needs it anew)."""
+    return {k: v for k, v in state.items() if not k.startswith("visibility.")}
+
+
+def has_visibility_head(state: dict) -> bool:
+    """Whether a CornerNet state dict holds a visibility head."""
+    return len(without_visibility_head(state)) < len(state)
+
+
 MODELS = {"paper": paper_net, "fast": fast_net}
 
 

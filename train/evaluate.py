@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from inference.decode import SEEN, THRESHOLD, Peaks, decode
+from inference.decode import THRESHOLD, Peaks, called_hidden, decode
 from inference.network import OnnxNetwork
 from models.checkpoint import load_checkpoint
 from models.corner_net import pad_to
@@ -27,11 +27,9 @@ def predict(model, images: torch.Tensor, sigma_cells: float | None = None) -> tu
     attribute if it has one)."""
     out = model(pad_to(images))
     offsets = np.asarray(out["offsets"]) if out["offsets"] is not None else None
-    seen = out.get("visibility")
-    seen = np.asarray(seen) if seen is not None else None
     sigma = sigma_cells if sigma_cells is not None else getattr(model, "sigma_cells", None)
     heat = np.asarray(out["heatmaps"])
-    return out, decode(heat, offsets, out["stride"], THRESHOLD, sigma, visibility=seen)
+    return out, decode(heat, offsets, out["stride"], THRESHOLD, sigma, out.get("visibility"))
 
 
 @torch.no_grad()
@@ -72,7 +70,9 @@ def evaluate(
         has_head = out.get("visibility") is not None
     uv = np.concatenate([p.uv_px for p in peaks])
     found = np.concatenate([p.found for p in peaks])
-    called_hidden = found & (np.concatenate([p.seen for p in peaks]) < SEEN)
+    hidden_calls = called_hidden(
+        np.concatenate([p.score for p in peaks]), np.concatenate([p.seen for p in peaks])
+    )
     kp = dataset.keypoints[:n]
     has_unit = dataset.has_unit[:n]
     err = corner_errors(uv, found, kp)
@@ -99,7 +99,7 @@ def evaluate(
             "pckm": localisation["pckm"],
             "median_error_px": float(np.median(any_finite)) if any_finite.size else None,
         },
-        "visibility": _visibility_figures(called_hidden, found, visible, hidden)
+        "visibility": _visibility_figures(hidden_calls, found, visible, hidden)
         if has_head
         else None,
         "errors": err,

@@ -38,7 +38,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))  # run as a scri
 from mixline.fileio import atomic_write_bytes, atomic_write_text
 from mixline.progress import Progress
 from mixline.yamlio import ConfigError
-from models.corner_net import build_model, pad_to
+from models.corner_net import build_model, has_visibility_head, pad_to, without_visibility_head
 from models.losses import CornerLoss, positive_mask
 from train.augment import augment
 from train.config import DataSource, TrainConfig, load_train_config
@@ -108,8 +108,8 @@ def load_init_weights(model: torch.nn.Module, path: Path, cfg: TrainConfig) -> N
     if saved and any(saved.get(k) != v for k, v in want.items()):
         raise TrainError(f"--init: {path} holds model {saved}, the config asks for {want}")
     try:
-        state = {k: v for k, v in ckpt["model"].items() if not k.startswith("visibility.")}
-        if len(state) < len(ckpt["model"]):
+        state = without_visibility_head(ckpt["model"])
+        if has_visibility_head(ckpt["model"]):
             print(
                 f"--init: {path}'s visibility head is left out: fit one again after "
                 "training (train/visibility.py)",

@@ -41,7 +41,7 @@ from mixline.cell import Cell
 from mixline.config import ConfigError, load_catalogue
 from mixline.progress import Progress
 from models.checkpoint import CheckpointError, load_checkpoint
-from models.corner_net import CornerNet, build_model
+from models.corner_net import CornerNet, build_model, without_visibility_head
 from train.train import save_checkpoint
 
 
@@ -185,7 +185,7 @@ def with_head(model: CornerNet, name: str, width: int, W, b, threshold: float) -
     if SEEN != 0.5:
         raise VisibilityError("the head's bias puts its operating point at 0.5")
     out = build_model(name, width=width, visibility=True)
-    state = {k: v for k, v in model.state_dict().items() if not k.startswith("visibility.")}
+    state = without_visibility_head(model.state_dict())
     missing, _ = out.load_state_dict(state, strict=False)
     if set(missing) != {"visibility.weight", "visibility.bias"}:
         raise VisibilityError(f"weights missing beyond the head: {sorted(missing)}")
