@@ -68,7 +68,10 @@ class KeepFeatures:
 def corner_cells(uv_px: np.ndarray, r: float, stride: int, hw: tuple[int, int]) -> np.ndarray:
     """(4, 2) int (column, row): the output cell under each corner. uv_px (4, 2) in the
     image's pixels, r its resize to the working resolution, hw (h, w) the output's
-    cells. The same cell decode read the peak at, for a peak's own position."""
+    cells. Not always the cell decode read the peak at, where inference reads the head:
+    the offsets can put a peak's position in a neighbouring cell (for ft8's corners
+    found on seed 14, 36 % of them). Known, not yet changed: the shipped head was
+    fitted this way."""
     work_px = (np.asarray(uv_px, float) + 0.5) * r - 0.5
     h, w = hw
     return np.clip(np.floor(work_px / stride).astype(int), 0, [w - 1, h - 1])
