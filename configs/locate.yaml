@@ -3,6 +3,10 @@
 model: ../models/reference/model.onnx   # the corner network (mixline export writes one)
 threads: 0                # onnxruntime's threads (0: one per core)
 working_width_px: 648     # the network's input: the guidance image resized to this width
+# The network run on the image turned by quarter turns, its outputs turned back and merged
+# (inference.rotations): 1, 2 (0 and 180 deg) or 4 (0, 90, 180, 270), at one network run
+# each. See the README, issue 4, for what 4 gains and costs.
+views: 1
 # 1-sigma of a corner at the working resolution, for the targets' uncertainty
 # (the reference model's median error on held-out images, see the README).
 corner_sigma_px: 0.5

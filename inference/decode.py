@@ -43,12 +43,14 @@ def called_hidden(score: np.ndarray, seen: np.ndarray) -> np.ndarray:
 class Peaks:
     """uv_px (B, 4, 2) corner positions in input pixels, score (B, 4) peak heights,
     found (B, 4) score > threshold, seen (B, 4) the visibility head's value at each peak's
-    cell (1 for a network without one). Corners in cell.md's order TL, TR, BR, BL."""
+    cell (1 for a network without one), cell (B, 4, 2) int that cell as (column, row) of
+    the output. Corners in cell.md's order TL, TR, BR, BL."""
 
     uv_px: np.ndarray
     score: np.ndarray
     found: np.ndarray
     seen: np.ndarray
+    cell: np.ndarray
 
 
 def nms3x3(heatmap: np.ndarray) -> np.ndarray:
@@ -102,6 +104,7 @@ def decode(
     uv = np.zeros((B, C, 2))
     score = np.zeros((B, C))
     seen = np.ones((B, C))
+    cell = np.zeros((B, C, 2), int)
     if visibility is not None:
         visibility = np.asarray(visibility)
         if visibility.shape != heatmaps.shape:
@@ -111,6 +114,7 @@ def decode(
             hm = heatmaps[b, k]
             row, col = np.unravel_index(np.argmax(nms3x3(hm)), hm.shape)
             score[b, k] = hm[row, col]
+            cell[b, k] = col, row
             if visibility is not None:
                 seen[b, k] = visibility[b, k, row, col]
             if offsets is not None:
@@ -119,4 +123,4 @@ def decode(
                 dx = _sub_cell(hm[row, col - 1 : col + 2], col, w, sigma_cells)
                 dy = _sub_cell(hm[row - 1 : row + 2, col], row, h, sigma_cells)
             uv[b, k] = to_pixels(np.array([col + dx, row + dy]), stride)
-    return Peaks(uv_px=uv, score=score, found=score > threshold, seen=seen)
+    return Peaks(uv_px=uv, score=score, found=score > threshold, seen=seen, cell=cell)

@@ -47,6 +47,7 @@ from inference.pose import (
     size_error_mm,
     tilt_rad,
 )
+from inference.rotations import RotationEnsemble
 from mixline import se3
 from mixline.camera import Camera, scaled_camera, undistort_pixels
 from mixline.cell import Cell, gripper_pose, product_targets
@@ -72,6 +73,7 @@ class LocateConfig(Strict):
     model: str = "../models/reference/model.onnx"
     threads: Annotated[int, Field(ge=0)] = 0
     working_width_px: Annotated[int, Field(ge=32)] = 648
+    views: Literal[1, 2, 4] = 1
     corner_sigma_px: Annotated[float, Field(gt=0)] = 0.5
     pose: Literal["auto", "pnp", "plane", "edges"] = "auto"
     outline_search_px: Annotated[float, Field(gt=0)] = 2.0
@@ -142,7 +144,8 @@ class Found:
     image's (distorted) pixels, its score (4,); seen (4,) the visibility head's value
     there (1 without a head); the camera at the image's size; r, the resize factor to
     the working resolution; timing_ms per stage; grey (H, W) float32, the image itself
-    (the outline is fitted in it). ``found``: the corners the pipeline uses."""
+    (the outline is fitted in it); cell (4, 2) int, each peak's output cell (column,
+    row; None if not known). ``found``: the corners the pipeline uses."""
 
     uv_px: np.ndarray
     score: np.ndarray
@@ -151,6 +154,7 @@ class Found:
     timing_ms: dict[str, float]
     grey: np.ndarray
     seen: np.ndarray = field(default_factory=lambda: np.ones(4))
+    cell: np.ndarray | None = None
 
     @property
     def found(self) -> np.ndarray:
@@ -327,13 +331,14 @@ class Locator:
     """The locate pipeline for one cell (module docstring).
 
     network: a callable (B, 1, H, W) float32 -> {"heatmaps", "offsets", "stride"}, such
-    as inference.network.OnnxNetwork or a PyTorch CornerNet.
+    as inference.network.OnnxNetwork or a PyTorch CornerNet; run on ``config.views``
+    quarter-turned views of each image (inference.rotations) if more than one.
     """
 
     def __init__(self, cell: Cell, network, config: LocateConfig | None = None) -> None:
         self.cell = cell
-        self.network = network
         self.config = config = config or LocateConfig()
+        self.network = network if config.views == 1 else RotationEnsemble(network, config.views)
         self.T_eth_belt = se3.compose(se3.invert(cell.T_base_eth), cell.T_base_belt)
         scale = config.working_width_px / cell.guidance.width_px
         self.working_hw = (round(cell.guidance.height_px * scale), config.working_width_px)
@@ -362,7 +367,9 @@ class Locator:
         t3 = time.perf_counter()
         timing = {"preprocess": t1 - t0, "network": t2 - t1, "decode": t3 - t2}
         ms = {k: 1000 * v for k, v in timing.items()}
-        return Found(uv, peaks.score[0], camera, float(r[0]), ms, grey, peaks.seen[0])
+        return Found(
+            uv, peaks.score[0], camera, float(r[0]), ms, grey, peaks.seen[0], peaks.cell[0]
+        )
 
     def locate(self, image: Any, product: Product) -> Location:
         """The unit of type ``product`` in ``image``: a Location (never raises for what

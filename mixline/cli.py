@@ -357,6 +357,14 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--gallery", type=Path, metavar="PNG", help="the worst images, drawn")
     ev.add_argument("--limit", type=int, help="only the first N images")
     ev.add_argument(
+        "--views",
+        type=int,
+        choices=[1, 2, 4],
+        default=1,
+        help="run the network on the image turned by quarter turns and merge (4: 0, 90, 180 "
+        "and 270 degrees; 2: 0 and 180; inference.rotations); default 1",
+    )
+    ev.add_argument(
         "--threads",
         type=int,
         default=min(4, os.cpu_count() or 1),
@@ -677,6 +685,7 @@ def cmd_export(args: argparse.Namespace) -> dict:
 def cmd_eval(args: argparse.Namespace) -> dict:
     import torch
 
+    from inference.rotations import RotationEnsemble
     from mixline.fileio import atomic_write_text
     from train.data import CocoCorners, DataError
     from train.evaluate import draw_gallery, evaluate, load_runner
@@ -686,6 +695,8 @@ def cmd_eval(args: argparse.Namespace) -> dict:
     torch.set_num_threads(args.threads)
     try:
         runner = load_runner(args.model, threads=args.threads)
+        if args.views > 1:
+            runner = RotationEnsemble(runner, args.views)
         dataset = CocoCorners(args.data)
         result = evaluate(runner, dataset, limit=args.limit, timed_images=EVAL_TIMED_IMAGES)
     except DataError as exc:
@@ -711,6 +722,7 @@ def cmd_eval(args: argparse.Namespace) -> dict:
     out = {
         "model": str(args.model),
         "data": str(args.data),
+        "views": args.views,
         **{k: result[k] for k in keys},
         "timing": {"batch": 1, "threads": args.threads, "images": EVAL_TIMED_IMAGES},
     }

@@ -45,6 +45,16 @@ def test_offsets_place_the_corner_inside_its_cell_at_stride_four():
     assert peaks.found[0].tolist() == [True, False, False, False]
 
 
+def test_the_peak_cell_is_where_the_peak_is_not_where_its_offset_points():
+    heat = np.zeros((1, 4, 10, 12), np.float32)
+    offsets = np.zeros((1, 8, 10, 12), np.float32)
+    heat[0, 0, 3, 5], heat[0, 1, 7, 2] = 0.9, 0.6
+    offsets[0, 0, 3, 5], offsets[0, 1, 3, 5] = -0.8, 0.9  # the corner lies in cell (4, 4)
+    peaks = decode(heat, offsets, stride=4)
+    assert peaks.cell[0, :2].tolist() == [[5, 3], [2, 7]]  # (column, row)
+    assert peaks.uv_px[0, 0].tolist() == pytest.approx([21.5 - 3.2, 13.5 + 3.6])
+
+
 def test_visibility_is_read_at_each_peak_cell():
     heat = np.zeros((1, 4, 10, 12), np.float32)
     heat[0, 0, 3, 5], heat[0, 1, 7, 2], heat[0, 2, 1, 1] = 0.9, 0.95, 0.5

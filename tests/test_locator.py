@@ -148,6 +148,21 @@ def test_full_resolution_image_maps_back_exactly():
     assert loc.located and se3.pose_difference(loc.T_eth_object, T)[0] < 0.05
 
 
+def test_found_corners_carry_their_peak_cells_at_the_working_resolution():
+    uv_work = _seen(_unit(xy=(-60.0, -40.0), yaw_deg=200.0))
+    found = Locator(CELL, PeaksAt(uv_work)).corners(_blank(CELL.guidance))  # full size
+    peak_cells = np.floor(to_cells(uv_work, 4) + 0.5).astype(int)  # where PeaksAt peaks
+    assert found.cell.tolist() == peak_cells.tolist()
+
+
+def test_four_views_run_the_network_on_the_image_turned_four_ways():
+    net = PeaksAt([None] * 4)
+    Locator(CELL, net, LocateConfig(views=4)).corners(_blank())
+    assert net.calls == [(1, 1, 496, 656), (1, 1, 656, 496)] * 2
+    with pytest.raises(ValueError, match="views"):
+        LocateConfig(views=3)
+
+
 def test_missing_corners():
     T = _unit()
     uv = list(_seen(T))

@@ -258,6 +258,16 @@ def test_eval_reports_the_issue_keys_and_draws_the_worst(tiny, tmp_path, capsys)
     np.testing.assert_allclose(b["score"], a["score"], atol=1e-5)
     assert mixline(["eval", "--model", str(onnx_file), "--data", str(tiny)]) == 0
     assert json.loads(capsys.readouterr().out)["n_images"] == 4
+    # Four views: the same through the CLI and with either runner (inference.rotations).
+    from inference.rotations import RotationEnsemble
+
+    assert mixline(["eval", "--model", str(onnx_file), "--data", str(tiny), "--views", "4"]) == 0
+    four = json.loads(capsys.readouterr().out)
+    assert four["views"] == 4 and four["n_images"] == 4
+    c = evaluate(RotationEnsemble(load_runner(out / "last.pt"), 4), data)
+    d = evaluate(RotationEnsemble(load_runner(onnx_file), 4), data)
+    np.testing.assert_allclose(d["pred_uv"], c["pred_uv"], atol=1e-3)
+    np.testing.assert_allclose(d["score"], c["score"], atol=1e-5)
     bad = tmp_path / "bad.pt"
     bad.write_bytes(b"not a checkpoint")
     assert mixline(["eval", "--model", str(bad), "--data", str(tiny)]) == 2

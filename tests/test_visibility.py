@@ -8,7 +8,6 @@ from inference.decode import SEEN
 from models.corner_net import fast_net
 from train.visibility import (
     VisibilityError,
-    corner_cells,
     fit_logistic,
     fit_weights,
     hidden_logits,
@@ -109,12 +108,6 @@ def test_the_head_gives_the_fitted_rule_with_its_operating_point_at_seen():
     np.testing.assert_array_equal(called, z > 0.7)
     np.testing.assert_array_equal(got["heatmaps"], ref["heatmaps"])  # the rest unchanged
     np.testing.assert_array_equal(got["offsets"], ref["offsets"])
-
-
-def test_corner_cells_of_a_resized_image():
-    # Full resolution at r = 0.25: pixel 86 -> working (86.5) 0.25 - 0.5 = 21.125 -> cell 5.
-    cells = corner_cells(np.array([[86.0, 10.0], [-3.0, 4000.0]]), 0.25, 4, (30, 40))
-    assert cells.tolist() == [[5, 0], [0, 29]]  # the second clipped into the map
 
 
 def test_the_command_line_turns_faults_into_one_line(tmp_path, capsys):

@@ -8,11 +8,12 @@ them, a few pixels off where the plate's edge meets what hides the corner, and t
 locate pipeline must not take them as seen. Its head features already tell the two
 apart, so the head is a 1x1 convolution on them (models.corner_net), fitted with the
 rest of the network frozen: a logistic regression of "hidden" on the features at the
-output cell of each corner found above the threshold, in the ``--fit`` sets (labelled
-sets whose visibility says which corners are hidden: rendered with occluders), the
-hidden class weighed up to balance the two. ``--shared`` fits one set of weights for
-the four corners instead of one per corner; by default both are fitted and the one that
-tells hidden from visible better on the ``--calibrate`` sets (ROC area) is kept.
+peak's cell of each corner found above the threshold (where decoding reads the head),
+in the ``--fit`` sets (labelled sets whose visibility says which corners are hidden:
+rendered with occluders), the hidden class weighed up to balance the two. ``--shared``
+fits one set of weights for the four corners instead of one per corner; by default both
+are fitted and the one that tells hidden from visible better on the ``--calibrate``
+sets (ROC area) is kept.
 
 The head's bias is then set so that its value 0.5 (inference.decode.SEEN) is the
 operating point: the corners it calls hidden are ``--recall`` of the hidden corners
@@ -65,18 +66,6 @@ class KeepFeatures:
             return self.model.forward_head(f)
 
 
-def corner_cells(uv_px: np.ndarray, r: float, stride: int, hw: tuple[int, int]) -> np.ndarray:
-    """(4, 2) int (column, row): the output cell under each corner. uv_px (4, 2) in the
-    image's pixels, r its resize to the working resolution, hw (h, w) the output's
-    cells. Not always the cell decode read the peak at, where inference reads the head:
-    the offsets can put a peak's position in a neighbouring cell (for ft8's corners
-    found on seed 14, 36 % of them). Known, not yet changed: the shipped head was
-    fitted this way."""
-    work_px = (np.asarray(uv_px, float) + 0.5) * r - 0.5
-    h, w = hw
-    return np.clip(np.floor(work_px / stride).astype(int), 0, [w - 1, h - 1])
-
-
 def gather(locator: Locator, net: KeepFeatures, roots: list[Path], catalogue, desc: str):
     """The corners found above the threshold in the labelled sets ``roots`` (with
     visibility 1 or 2): X (N, C) their head features, hidden (N,) bool, corner (N,) int."""
@@ -95,9 +84,9 @@ def gather(locator: Locator, net: KeepFeatures, roots: list[Path], catalogue, de
                 found = locator.corners(image)
                 vis = np.asarray(unit["keypoints"], float).reshape(4, 3)[:, 2]
                 keep = (found.score > THRESHOLD) & (vis > 0)
-                f = net.features
-                cells = corner_cells(found.uv_px, found.r, net.stride, f.shape[1:])
-                X.append(f[:, cells[:, 1], cells[:, 0]].T[keep])
+                # The peak's own cell, where inference reads the head (inference.decode).
+                cells = found.cell
+                X.append(net.features[:, cells[:, 1], cells[:, 0]].T[keep])
                 hidden.append(vis[keep] == 1)
                 corner.append(np.flatnonzero(keep))
                 bar.update()
