@@ -53,9 +53,8 @@ class RotationEnsemble:
         if views not in TURNS:
             raise ValueError(f"views must be one of {sorted(TURNS)}, got {views}")
         self.network = network
-        self.views = views
         self.turns = TURNS[views]
-        self.stride = getattr(network, "stride", None)
+        # Decoding a network without offsets needs its targets' width (train.evaluate).
         self.sigma_cells = getattr(network, "sigma_cells", None)
 
     def eval(self) -> RotationEnsemble:

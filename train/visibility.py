@@ -56,7 +56,6 @@ class KeepFeatures:
 
     def __init__(self, model: CornerNet) -> None:
         self.model = model.eval()
-        self.stride = model.stride
         self.features: np.ndarray | None = None
 
     def __call__(self, images) -> dict:
@@ -84,9 +83,9 @@ def gather(locator: Locator, net: KeepFeatures, roots: list[Path], catalogue, de
                 found = locator.corners(image)
                 vis = np.asarray(unit["keypoints"], float).reshape(4, 3)[:, 2]
                 keep = (found.score > THRESHOLD) & (vis > 0)
-                # The peak's own cell, where inference reads the head (inference.decode).
-                cells = found.cell
-                X.append(net.features[:, cells[:, 1], cells[:, 0]].T[keep])
+                # At each peak's own cell, where inference reads the head (inference.decode).
+                col, row = found.cell.T
+                X.append(net.features[:, row, col].T[keep])
                 hidden.append(vis[keep] == 1)
                 corner.append(np.flatnonzero(keep))
                 bar.update()
