@@ -76,6 +76,12 @@ class UnitSynth(Strict):
     tilt_max_deg: Annotated[float, Field(ge=0, le=10)] = 1.0
     #: Share of images with no unit at all (for false-positive tests).
     empty_fraction: Probability = 0.05
+    #: Chance that a unit is placed with its top plate's outermost corner across the
+    #: belt seen over a rail (the unit still on the belt): the hard kind where the
+    #: plate meets a rail of its own grey, rendered on purpose for training. At 0
+    #: nothing more is drawn: the images, and the fingerprint, are those of a config
+    #: without the key.
+    rail_corner_probability: Probability = 0.0
 
 
 class SceneSynth(Strict):
@@ -162,8 +168,11 @@ class SynthSetup:
         cameras (extra_guidance) do not decide them and are left out."""
         cell = self.cell_config.model_dump()
         cell.pop("extra_guidance", None)
+        synth = self.config.model_dump()
+        if synth["unit"]["rail_corner_probability"] == 0:  # draws nothing: as before it
+            del synth["unit"]["rail_corner_probability"]
         return {
-            "synth": self.config.model_dump(),
+            "synth": synth,
             "cell": cell,
             "products": self.catalogue.model_dump(),
         }

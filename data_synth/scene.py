@@ -33,6 +33,8 @@ OCCLUSION_TOLERANCE_MM = 5.0
 CLEARANCE_RADIUS_PX = 32
 #: The belt runs this much wider than the usable area on each side, to its rails.
 BELT_MARGIN_MM = 70.0
+#: Each rail: this wide beyond the belt's edge, its top this high over the belt.
+RAIL_WIDTH_MM, RAIL_TOP_MM = 70.0, 60.0
 FLOOR_Z_MM = -860.0
 
 
@@ -205,12 +207,12 @@ class Synthesizer:
             ),
             Part(
                 "rail",
-                meshes.box([-3500, -half - 70, -80], [3500, -half, 60]),
+                meshes.box([-3500, -half - RAIL_WIDTH_MM, -80], [3500, -half, RAIL_TOP_MM]),
                 "rail",
             ),
             Part(
                 "rail",
-                meshes.box([-3500, half, -80], [3500, half + 70, 60]),
+                meshes.box([-3500, half, -80], [3500, half + RAIL_WIDTH_MM, RAIL_TOP_MM]),
                 "rail",
             ),
             Part(
@@ -273,7 +275,8 @@ class Synthesizer:
         return Sample(index, scene, shadows, T_base_eth, product, T_base_object, sensor, rng)
 
     def _place_unit(self, rng: np.random.Generator, product: Product) -> np.ndarray:
-        """T_belt_object: anywhere in the usable area, yaw in range, tilted <= tilt_max."""
+        """T_belt_object: anywhere in the usable area, yaw in range, tilted <= tilt_max;
+        with unit.rail_corner_probability, placed with a corner seen over a rail."""
         area = self.cell.usable_area_mm
         yaw_lo, yaw_hi = np.radians(self.config.unit.yaw_deg)
         for _ in range(200):
@@ -285,6 +288,13 @@ class Synthesizer:
                 break
         else:  # a unit larger than the area: centre it
             T = T_belt_object_on_belt(product, area.mean(axis=1), yaw)
+        rail = self.config.unit.rail_corner_probability
+        if rail > 0 and rng.random() < rail:  # at 0 nothing drawn: the images of before
+            for _ in range(50):
+                over_rail = self._over_rail(rng, product, rng.uniform(yaw_lo, yaw_hi))
+                if over_rail is not None:
+                    T = over_rail
+                    break
         # Tilt about a random horizontal axis through the centre of the unit's bottom.
         tilt = np.radians(self.config.unit.tilt_max_deg) * np.sqrt(rng.random())
         phi = rng.uniform(0, 2 * np.pi)
@@ -296,6 +306,35 @@ class Synthesizer:
             se3.translation(pivot), se3.make_T(R_tilt, [0, 0, 0]), se3.translation(-pivot)
         )
         return se3.compose(T_tilt, T)
+
+    def _over_rail(self, rng, product: Product, yaw: float) -> np.ndarray | None:
+        """T_belt_object at ``yaw`` with the top plate's outermost corner across the belt,
+        on a side drawn at random, where the guidance camera (its nominal pose) sees it
+        in front of a point of that side's rail top; None if the unit would then not
+        stand on the belt (or leave the usable area along it)."""
+        side = 1.0 if rng.random() < 0.5 else -1.0
+        x_lo, x_hi = self.cell.usable_area_mm[0]
+        half = self.belt_half_width_mm
+        rail_xyz = [
+            rng.uniform(x_lo, x_hi),
+            side * rng.uniform(half, half + RAIL_WIDTH_MM),
+            RAIL_TOP_MM,
+        ]
+        eye_xyz = se3.transform_points(
+            se3.invert(self.cell.T_base_belt), self.cell.T_base_eth[None, :3, 3]
+        )[0]
+        # Along the sight line from the camera to the rail point, at the plate's height.
+        s = (product.height_mm - eye_xyz[2]) / (rail_xyz[2] - eye_xyz[2])
+        corner_xy = (eye_xyz + s * (np.asarray(rail_xyz) - eye_xyz))[:2]
+        centred = se3.transform_points(
+            T_belt_object_on_belt(product, np.zeros(2), yaw), product.top_plate_corners_mm
+        )[:, :2]
+        k = int(np.argmax(side * centred[:, 1]))
+        T = T_belt_object_on_belt(product, corner_xy - centred[k], yaw)
+        plate = se3.transform_points(T, product.top_plate_corners_mm)[:, :2]
+        on_belt = np.all(np.abs(plate[:, 1]) <= half)
+        along = np.all((plate[:, 0] >= x_lo) & (plate[:, 0] <= x_hi))
+        return T if on_belt and along else None
 
     def _camera_pose(self, rng: np.random.Generator) -> np.ndarray:
         """The nominal T_base_eth moved by a calibration-sized error (in the camera frame)."""

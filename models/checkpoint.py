@@ -26,9 +26,12 @@ def load_checkpoint(path: Path | str) -> tuple[CornerNet, dict]:
     try:
         config = ckpt["config"]
         name, width = config["model"]["name"], config["model"]["width"]
+        stacks = config["model"].get("stacks", 1)  # checkpoints from before stacks: one
         # A visibility head is fitted after training (train/visibility.py): its weights
         # say whether the network has one.
-        model = build_model(name, width=width, visibility=has_visibility_head(ckpt["model"]))
+        model = build_model(
+            name, width=width, stacks=stacks, visibility=has_visibility_head(ckpt["model"])
+        )
     except (KeyError, TypeError, ValueError, AttributeError) as exc:
         first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
         raise CheckpointError(f"{path} is not a corner-network checkpoint ({first})") from None
@@ -36,6 +39,7 @@ def load_checkpoint(path: Path | str) -> tuple[CornerNet, dict]:
         model.load_state_dict(ckpt["model"])
     except (KeyError, RuntimeError):
         raise CheckpointError(
-            f"{path}: its weights do not fit the {name!r} network of width {width}"
+            f"{path}: its weights do not fit the {name!r} network of width {width} "
+            f"with {stacks} stack(s)"
         ) from None
     return model.eval(), config

@@ -76,8 +76,30 @@ class Hourglass(nn.Module):
         return x
 
 
+class GatedStack(nn.Module):
+    """A further hourglass on the features: x + GAIN * gate * hourglass(x).
+
+    Stacked hourglasses (Newell et al.) let each one correct the one before with the
+    whole image in view again. The gate (one per channel) starts at 0, so a network
+    given a stack more computes exactly what it computed before: a fine-tune can start
+    from a network with fewer stacks. GAIN makes the gate's steps under Adam (about the
+    learning rate each) that many times larger, so that it opens in a few hundred
+    steps rather than tens of thousands.
+    """
+
+    GAIN = 30.0
+
+    def __init__(self, channels: list[int], dilations: tuple[int, ...] = (1,)) -> None:
+        super().__init__()
+        self.hourglass = Hourglass(channels, dilations)
+        self.gate = nn.Parameter(torch.zeros(1, channels[0], 1, 1))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return x + self.GAIN * self.gate * self.hourglass(x)
+
+
 class CornerNet(nn.Module):
-    """Stem -> hourglass -> heads (module docstring)."""
+    """Stem -> hourglass (-> further gated hourglasses) -> heads (module docstring)."""
 
     def __init__(
         self,
@@ -89,11 +111,15 @@ class CornerNet(nn.Module):
         offsets: bool = False,
         n_corners: int = 4,
         visibility: bool = False,
+        stacks: int = 1,
     ) -> None:
         super().__init__()
+        if stacks < 1:
+            raise ValueError(f"stacks must be at least 1, got {stacks}")
         self.stride = stride
         self.stem = stem
         self.hourglass = Hourglass(channels, dilations)
+        self.stacks = nn.ModuleList(GatedStack(channels, dilations) for _ in range(stacks - 1))
         self.head = ConvNormReLU(channels[0], head_channels, k=3)
         self.heatmap = nn.Conv2d(head_channels, n_corners, 1)
         self.offset = nn.Conv2d(head_channels, 2 * n_corners, 1) if offsets else None
@@ -104,7 +130,10 @@ class CornerNet(nn.Module):
 
     def forward_features(self, image: torch.Tensor) -> torch.Tensor:
         """(B, 1, H, W) -> the head's features (B, head_channels, H / s, W / s)."""
-        return self.head(self.hourglass(self.stem(image)))
+        x = self.hourglass(self.stem(image))
+        for stack in self.stacks:
+            x = stack(x)
+        return self.head(x)
 
     def forward_head(self, features: torch.Tensor) -> dict:
         heatmaps = torch.sigmoid(self.heatmap(features))
@@ -126,7 +155,7 @@ class CornerNet(nn.Module):
         return self.forward_head(self.forward_features(image))
 
 
-def paper_net(width: int = 16, visibility: bool = False) -> CornerNet:
+def paper_net(width: int = 16, visibility: bool = False, stacks: int = 1) -> CornerNet:
     """The published network at input resolution (three poolings).
 
     One liberty: the head's 3x3 convolution is followed by GroupNorm before its ReLU,
@@ -139,10 +168,11 @@ def paper_net(width: int = 16, visibility: bool = False) -> CornerNet:
         channels=[c, 2 * c, 2 * c, 4 * c],
         head_channels=c,
         visibility=visibility,
+        stacks=stacks,
     )
 
 
-def fast_net(width: int = 16, visibility: bool = False) -> CornerNet:
+def fast_net(width: int = 16, visibility: bool = False, stacks: int = 1) -> CornerNet:
     """Our stride-4 variant with offsets (three poolings, channels c, 2c, 4c, 8c,
     dilated bottleneck).
 
@@ -161,6 +191,7 @@ def fast_net(width: int = 16, visibility: bool = False) -> CornerNet:
         head_channels=c,
         offsets=True,
         visibility=visibility,
+        stacks=stacks,
     )
 
 

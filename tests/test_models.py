@@ -35,6 +35,28 @@ def test_sizes_that_are_not_multiples_of_16_are_refused():
         build_model("resnet")
 
 
+def test_an_added_stack_starts_closed_and_then_refines():
+    torch.manual_seed(0)
+    one = build_model("fast", width=8).eval()
+    two = build_model("fast", width=8, stacks=2).eval()
+    missing, unexpected = two.load_state_dict(one.state_dict(), strict=False)
+    assert not unexpected and missing and all(k.startswith("stacks.0.") for k in missing)
+    image = torch.rand(1, 1, 64, 96)
+    with torch.no_grad():
+        ref, got = one(image), two(image)
+        # Closed gate: exactly the one-stack network, whatever the new hourglass holds.
+        assert torch.equal(got["heatmaps"], ref["heatmaps"])
+        assert torch.equal(got["offsets"], ref["offsets"])
+        # Opened, the second hourglass adds its output to the features, gain times gate.
+        two.stacks[0].gate.fill_(0.01)
+        x = two.hourglass(two.stem(image))
+        want = two.forward_head(two.head(x + 0.3 * two.stacks[0].hourglass(x)))
+        assert torch.allclose(two(image)["heatmaps"], want["heatmaps"], atol=1e-6)
+        assert not torch.allclose(want["heatmaps"], ref["heatmaps"], atol=1e-4)
+    with pytest.raises(ValueError, match="stacks"):
+        build_model("fast", width=8, stacks=0)
+
+
 def test_feature_module_is_residual_and_adapts_channels():
     fm = FeatureModule(16, 16)
     x = torch.rand(1, 16, 8, 8)

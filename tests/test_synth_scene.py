@@ -105,6 +105,29 @@ def test_empty_fraction_and_yaw_range_are_obeyed(tmp_path):
     assert all(none.sample(i).product is None for i in range(5))
 
 
+def test_units_placed_for_the_rail_show_a_corner_over_it(tmp_path, cell):
+    unit = {"empty_fraction": 0.0, "tilt_max_deg": 0.0, "rail_corner_probability": 1.0}
+    synth = Synthesizer(_setup(tmp_path, unit=unit), 1)
+    half = synth.belt_half_width_mm
+    eye = se3.transform_points(se3.invert(cell.T_base_belt), cell.T_base_eth[None, :3, 3])[0]
+    sides = []
+    for i in range(12):
+        s = synth.sample(i)
+        T = se3.compose(se3.invert(cell.T_base_belt), s.T_base_object)
+        plate = se3.transform_points(T, s.product.top_plate_corners_mm)
+        assert np.all(np.abs(plate[:, 1]) <= half + 1e-6)  # the unit stands on the belt
+        # The sight line from the camera through one of the corners meets a rail's top.
+        y = [(eye + (60.0 - eye[2]) / (c[2] - eye[2]) * (c - eye))[1] for c in plate]
+        over = [y_k for y_k in y if half - 1e-6 <= abs(y_k) <= half + 70 + 1e-6]
+        assert over  # (a large unit may show one over each rail)
+        sides.append(over[0] > 0)
+    assert 0 < sum(sides) < len(sides)  # both rails, not always one
+    # At 0 the key changes nothing: the same fingerprint as a config without it.
+    without = _setup(tmp_path).fingerprint()
+    assert _setup(tmp_path, unit={"rail_corner_probability": 0.0}).fingerprint() == without
+    assert _setup(tmp_path, unit={"rail_corner_probability": 0.5}).fingerprint() != without
+
+
 def test_rectangles_overlap():
     square = np.array([[0, 0], [1, 0], [1, 1], [0, 1]], float)
     assert rectangles_overlap(square, square + 0.5)

@@ -152,6 +152,28 @@ def test_a_run_starts_from_another_runs_weights(tiny, tmp_path, capsys):
         train(_cfg(tiny, tuned, epochs=2), resume=True, init=first / "last.pt")
 
 
+def test_a_run_with_a_stack_more_starts_from_the_network_it_grows(tiny, tmp_path, capsys):
+    from models.checkpoint import load_checkpoint
+
+    first = tmp_path / "first"
+    train(_cfg(tiny, first, epochs=1))
+    two = {"name": "fast", "width": 8, "stacks": 2}
+    grown = tmp_path / "grown"
+    capsys.readouterr()
+    train(_cfg(tiny, grown, model=two, epochs=1, lr=1e-9), init=first / "last.pt")
+    assert "the 1 added start closed" in capsys.readouterr().out
+    # The gate barely moved (lr ~0), so the grown run's loss before training is the
+    # first run's after it: the same network.
+    assert float(_rows(grown)[0]["val_loss"]) == pytest.approx(
+        float(_rows(first)[0]["val_loss"]), rel=1e-4
+    )
+    model, config = load_checkpoint(grown / "last.pt")
+    assert len(model.stacks) == 1 and config["model"]["stacks"] == 2
+    # Fewer stacks than the checkpoint holds: refused, both named.
+    with pytest.raises(TrainError, match=r"holds model.*'stacks': 2"):
+        train(_cfg(tiny, tmp_path / "shrunk", epochs=1), init=grown / "last.pt")
+
+
 def test_a_fixed_seed_gives_a_repeatable_run(tiny, tmp_path):
     a, b = tmp_path / "a", tmp_path / "b"
     train(_cfg(tiny, a, epochs=1))

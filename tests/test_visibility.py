@@ -108,6 +108,9 @@ def test_the_head_gives_the_fitted_rule_with_its_operating_point_at_seen():
     np.testing.assert_array_equal(called, z > 0.7)
     np.testing.assert_array_equal(got["heatmaps"], ref["heatmaps"])  # the rest unchanged
     np.testing.assert_array_equal(got["offsets"], ref["offsets"])
+    # A network of two stacks keeps both.
+    two = fast_net(8, stacks=2).eval()
+    assert len(with_head(two, "fast", 8, W, b, threshold=0.7).stacks) == 1
 
 
 def test_the_command_line_turns_faults_into_one_line(tmp_path, capsys):

@@ -54,6 +54,9 @@ class ModelConfig(Strict):
     name: Literal["paper", "fast"] = "fast"
     #: Channels of the first level; a multiple of 4 (the levels and branches split it).
     width: Annotated[int, Field(ge=8, le=128, multiple_of=4)] = 16
+    #: Hourglasses one after another (models.corner_net.GatedStack); a fine-tune may
+    #: start from a network with fewer (``--init``): the added ones start as identity.
+    stacks: Annotated[int, Field(ge=1, le=4)] = 1
 
 
 class TargetConfig(Strict):

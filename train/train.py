@@ -97,15 +97,20 @@ def load_checkpoint_state(path: Path) -> dict:
 
 def load_init_weights(model: torch.nn.Module, path: Path, cfg: TrainConfig) -> None:
     """Load the weights of checkpoint ``path`` into ``model`` (built by ``cfg``);
-    TrainError if it holds another network (name or width) or no weights.
+    TrainError if it holds another network (name or width, or more stacks) or no
+    weights.
 
-    A visibility head (models.corner_net) is left behind: it reads the features of the
-    network it was fitted on, which training changes; fit it again afterwards
-    (train/visibility.py)."""
+    A checkpoint with fewer stacks fills the first ones and the heads; the stacks it
+    lacks keep their closed gates (models.corner_net.GatedStack), so the run starts
+    from the network it holds. A visibility head (models.corner_net) is left behind: it
+    reads the features of the network it was fitted on, which training changes; fit it
+    again afterwards (train/visibility.py)."""
     ckpt = load_checkpoint_state(path)
     saved = ckpt.get("config", {}).get("model", {}) if isinstance(ckpt, dict) else {}
     want = cfg.model.model_dump()
-    if saved and any(saved.get(k) != v for k, v in want.items()):
+    saved_stacks = saved.get("stacks", 1)  # checkpoints from before stacks hold one
+    same = all(saved.get(k) == want[k] for k in ("name", "width"))
+    if saved and (not same or saved_stacks > want["stacks"]):
         raise TrainError(f"--init: {path} holds model {saved}, the config asks for {want}")
     try:
         state = without_visibility_head(ckpt["model"])
@@ -115,9 +120,22 @@ def load_init_weights(model: torch.nn.Module, path: Path, cfg: TrainConfig) -> N
                 "training (train/visibility.py)",
                 flush=True,
             )
-        model.load_state_dict(state)
+        missing, unexpected = model.load_state_dict(state, strict=False)
     except (KeyError, TypeError, RuntimeError, AttributeError) as exc:
         raise TrainError(f"--init: {path} holds no weights for model {want} ({exc})") from None
+    added = tuple(f"stacks.{i}." for i in range(saved_stacks - 1, want["stacks"] - 1))
+    if unexpected or any(not k.startswith(added) for k in missing):
+        lacking = [k for k in missing if not k.startswith(added)]
+        raise TrainError(
+            f"--init: {path} holds no weights for model {want} "
+            f"(missing {lacking[:3]}, unexpected {unexpected[:3]})"
+        )
+    if added:
+        print(
+            f"--init: {path} holds {saved_stacks} stack(s); the {len(added)} added start "
+            "closed (the network computes what it held)",
+            flush=True,
+        )
 
 
 def _flat(d: dict, prefix: str = "") -> dict:
@@ -222,7 +240,7 @@ def train(
         concat, batch_size=cfg.optim.batch, sampler=sampler, collate_fn=collate, num_workers=0
     )
 
-    model = build_model(cfg.model.name, width=cfg.model.width)
+    model = build_model(cfg.model.name, width=cfg.model.width, stacks=cfg.model.stacks)
     loss_fn = CornerLoss(
         cfg.target.sigma_cells,
         cfg.target.offset_weight,
