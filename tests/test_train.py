@@ -174,6 +174,16 @@ def test_a_run_with_a_stack_more_starts_from_the_network_it_grows(tiny, tmp_path
         train(_cfg(tiny, tmp_path / "shrunk", epochs=1), init=grown / "last.pt")
 
 
+def test_a_training_set_is_rendered_with_its_overrides(tmp_path):
+    from train.config import DataSource
+    from train.train import prepare_data
+
+    overrides = ["unit.empty_fraction=1.0"]
+    spec = {"path": str(tmp_path / "empty"), "synth": {"n": 2, "seed": 4, "overrides": overrides}}
+    data = prepare_data(DataSource.model_validate(spec))
+    assert len(data) == 2 and not data.has_unit.any()  # every image drawn empty
+
+
 def test_a_fixed_seed_gives_a_repeatable_run(tiny, tmp_path):
     a, b = tmp_path / "a", tmp_path / "b"
     train(_cfg(tiny, a, epochs=1))

@@ -25,6 +25,9 @@ class SynthSource(Strict):
     n: Annotated[int, Field(ge=1)]
     seed: Annotated[int, Field(ge=0)]
     config: str = str(CONFIG_DIR / "synth.yaml")
+    #: ``section.key=value`` changes to that config, as mixline synth's trailing
+    #: arguments: ``[unit.rail_corner_probability=1.0]``.
+    overrides: list[str] = []
     workers: Annotated[int, Field(ge=1)] = 2
 
 

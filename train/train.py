@@ -76,7 +76,7 @@ def prepare_data(source: DataSource, render: bool = True) -> CocoCorners:
         from data_synth.dataset import generate
 
         s = source.synth
-        generate(s.config, path, s.n, s.seed, workers=s.workers)
+        generate(s.config, path, s.n, s.seed, workers=s.workers, overrides=s.overrides)
     return CocoCorners(path, source.pixel_origin)
 
 
