@@ -410,6 +410,12 @@ def build_parser() -> argparse.ArgumentParser:
     )
     le.add_argument("--json", type=Path, metavar="OUT", help="also write the results here")
     le.add_argument("--limit", type=int, help="only the first N images (of each folder)")
+    le.add_argument(
+        "--views",
+        type=int,
+        choices=[1, 2, 4],
+        help="quarter-turned views of each image the network runs on (default: locate.yaml's)",
+    )
     se = sub.add_parser(
         "seam-eval",
         help="units rendered under every guidance camera, located by the joint fit vs the truth",
@@ -870,13 +876,15 @@ def cmd_locate_eval(args: argparse.Namespace, cell: Cell, catalogue: Catalogue) 
     if args.limit is not None and args.limit < 1:
         raise UsageError(f"--limit must be at least 1, got {args.limit}")
     config, model = load_locate_config(args.config)
+    if args.views is not None:
+        config = config.model_copy(update={"views": args.views})
     locator = Locator(cell, load_runner(args.model or model, threads=config.threads), config)
     try:
         if len(args.data) == 1:
             result = locate_accuracy(locator, args.data[0], catalogue, limit=args.limit)
         else:
             result = pooled_accuracy(locator, args.data, catalogue, limit=args.limit)
-        out = {"model": str(args.model or model), **result}
+        out = {"model": str(args.model or model), "views": config.views, **result}
     except (AccuracyError, LocateInputError) as exc:
         raise UsageError(str(exc)) from None
     if args.json:

@@ -145,6 +145,13 @@ def test_the_cli_takes_several_folders(capsys, tmp_path):
     assert [s["data"] for s in out["sets"]] == [str(a), str(b)]
     assert out["pooled"]["n_images"] == 2 and out["pooled"]["all_corners"]["n"] == 1
     assert out["pooled"]["no_unit"]["n"] == 1 and out["sets"][1]["all_corners"]["n"] == 0
+    assert out["views"] == 1  # locate.yaml's
+    # Four views from the command line: the unit is still placed, and the JSON says so.
+    code = main(["locate-eval", "--data", str(a), "--views", "4", "--json", str(out_json)])
+    _, err = capsys.readouterr()
+    assert code == 0, err
+    four = json.loads(out_json.read_text())
+    assert four["views"] == 4 and four["all_corners"]["located"] == 1.0
     # Every folder is checked before any is located: one line, no progress bar before it.
     wrong = _folder(tmp_path / "wrong", [(T, None)])
     coco = json.loads((wrong / "annotations.json").read_text())
