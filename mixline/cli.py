@@ -352,7 +352,14 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument(
         "--model", type=Path, default=REFERENCE_MODEL, help="checkpoint (.pt) or ONNX (.onnx)"
     )
-    ev.add_argument("--data", type=Path, required=True, metavar="DIR", help="COCO keypoints")
+    ev.add_argument(
+        "--data",
+        type=Path,
+        nargs="+",
+        required=True,
+        metavar="DIR",
+        help="COCO keypoints; several: each set and all of them pooled",
+    )
     ev.add_argument("--json", type=Path, metavar="OUT", help="also write the results here")
     ev.add_argument("--gallery", type=Path, metavar="PNG", help="the worst images, drawn")
     ev.add_argument("--limit", type=int, help="only the first N images")
@@ -694,21 +701,25 @@ def cmd_eval(args: argparse.Namespace) -> dict:
     from inference.rotations import RotationEnsemble
     from mixline.fileio import atomic_write_text
     from train.data import CocoCorners, DataError
-    from train.evaluate import draw_gallery, evaluate, load_runner
+    from train.evaluate import draw_gallery, evaluate, load_runner, pooled
 
     if args.threads < 1:
         raise UsageError(f"--threads must be at least 1, got {args.threads}")
     torch.set_num_threads(args.threads)
+    if args.gallery and len(args.data) > 1:
+        raise UsageError("--gallery draws one set: give one --data")
     try:
         runner = load_runner(args.model, threads=args.threads)
         if args.views > 1:
             runner = RotationEnsemble(runner, args.views)
-        dataset = CocoCorners(args.data)
-        result = evaluate(runner, dataset, limit=args.limit, timed_images=EVAL_TIMED_IMAGES)
+        datasets = [CocoCorners(d) for d in args.data]  # all read before any is run
+        results = [
+            evaluate(runner, d, limit=args.limit, timed_images=EVAL_TIMED_IMAGES) for d in datasets
+        ]
     except DataError as exc:
         raise UsageError(str(exc)) from None
     if args.gallery:
-        draw_gallery(dataset, result, args.gallery)
+        draw_gallery(datasets[0], results[0], args.gallery)
     keys = [
         "n_images",
         "n_scored_images",
@@ -725,13 +736,28 @@ def cmd_eval(args: argparse.Namespace) -> dict:
         "top_peak",
         "visibility",
     ]
-    out = {
-        "model": str(args.model),
-        "data": str(args.data),
-        "views": args.views,
-        **{k: result[k] for k in keys},
-        "timing": {"batch": 1, "threads": args.threads, "images": EVAL_TIMED_IMAGES},
-    }
+    head = {"model": str(args.model)}
+    timing = {"timing": {"batch": 1, "threads": args.threads, "images": EVAL_TIMED_IMAGES}}
+    if len(results) == 1:
+        out = {
+            **head,
+            "data": str(args.data[0]),
+            "views": args.views,
+            **{k: results[0][k] for k in keys},
+            **timing,
+        }
+    else:
+        out = {
+            **head,
+            "data": [str(d) for d in args.data],
+            "views": args.views,
+            "sets": [
+                {"data": str(d), **{k: r[k] for k in keys}}
+                for d, r in zip(args.data, results, strict=True)
+            ],
+            "pooled": {k: v for k, v in pooled(results).items() if k in keys},
+            **timing,
+        }
     if args.json:
         atomic_write_text(args.json, _dumps(out) + "\n")
     return out

@@ -83,8 +83,9 @@ class GatedStack(nn.Module):
     whole image in view again. The gate (one per channel) starts at 0, so a network
     given a stack more computes exactly what it computed before: a fine-tune can start
     from a network with fewer stacks. GAIN makes the gate's steps under Adam (about the
-    learning rate each) that many times larger, so that it opens in a few hundred
-    steps rather than tens of thousands.
+    learning rate each) that many times larger, so that it can open within a short
+    fine-tune (an untuned choice: in ft12, 2,500 steps at lr 1.25e-4 took GAIN x gate
+    to 0.001-0.045 per channel).
     """
 
     GAIN = 30.0

@@ -8,7 +8,7 @@ import pytest
 
 from models.grid import to_cells
 from train.data import CocoCorners, DataError
-from train.evaluate import evaluate
+from train.evaluate import evaluate, pooled
 from train.metrics import pck_ap, reference_lengths
 
 NAMES = ["top_left", "top_right", "bottom_right", "bottom_left"]
@@ -88,6 +88,30 @@ def test_evaluate_counts_misses_false_corners_and_false_positives(tmp_path):
     assert r["mean_error_px"] == pytest.approx(0.2 / 6, abs=1e-4)
     # Whatever the score, the top peaks: image 0's BL peak sits at the fill's argmax.
     assert r["top_peak"]["pckm"]["0.005"] == pytest.approx(6 / 7)
+
+
+def test_sets_pooled_count_every_image_once(tmp_path):
+    # Set A: image 0 all four within 0.2 px; image 1 BL missed. Set B: image 0 TR 3 px
+    # off (0.062 of 48.3 px), and an empty image where a corner is found.
+    a = CocoCorners(_folder(tmp_path / "a", [(0, KP0), (1, KP0)], n_images=2))
+    b = CocoCorners(_folder(tmp_path / "b", [(0, KP0)], n_images=2))
+    near = [(10.2, 10.0), (50.0, 10.0), (50.0, 38.0), (10.0, 38.0)]
+    missed = [(10.0, 10.0), (50.0, 10.0), (50.0, 38.0), None]
+    off = [(10.0, 10.0), (53.0, 10.0), (50.0, 38.0), (10.0, 38.0)]
+    ra = evaluate(Planted([near, missed]), a)
+    rb = evaluate(Planted([off, [(30.0, 20.0), None, None, None]]), b)
+    r = pooled([ra, rb])
+    assert r["n_images"] == 4 and r["n_scored_images"] == 3 and r["n_scored_corners"] == 12
+    # Within 1 %: 11 of 12 corners less the missed one and the one 3 px off.
+    assert r["pckm"]["0.01"] == pytest.approx(10 / 12)
+    assert r["ap"]["0.01"] == pytest.approx(1 / 3)
+    assert r["ap"]["0.05"] == pytest.approx(1 / 3)  # 3 px is 0.062: only set A's first
+    assert r["pckm"]["0.05"] == pytest.approx(10 / 12)
+    assert r["miss_rate"] == pytest.approx(1 / 12)
+    assert r["false_positive_rate"] == pytest.approx(1.0)  # the one empty image
+    assert ra["false_positive_rate"] is None  # set A alone has no empty image
+    with pytest.raises(DataError, match="no results"):
+        pooled([])
 
 
 def test_a_visibility_head_is_judged_on_the_corners_found_but_does_not_change_them(tmp_path):

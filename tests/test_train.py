@@ -296,6 +296,14 @@ def test_eval_reports_the_issue_keys_and_draws_the_worst(tiny, tmp_path, capsys)
     assert mixline(["eval", "--model", str(onnx_file), "--data", str(tiny), "--views", "4"]) == 0
     four = json.loads(capsys.readouterr().out)
     assert four["views"] == 4 and four["n_images"] == 4
+    # Two sets: each, and pooled (the same set twice: the same figures, twice the images).
+    assert mixline(["eval", "--model", str(onnx_file), "--data", str(tiny), str(tiny)]) == 0
+    two = json.loads(capsys.readouterr().out)
+    assert [s["n_images"] for s in two["sets"]] == [4, 4] and two["pooled"]["n_images"] == 8
+    assert two["pooled"]["pckm"] == two["sets"][0]["pckm"]
+    argv = ["eval", "--model", str(onnx_file), "--data", str(tiny), str(tiny), "--gallery", "g.png"]
+    assert mixline(argv) == 2
+    assert "--gallery draws one set" in capsys.readouterr().err
     c = evaluate(RotationEnsemble(load_runner(out / "last.pt"), 4), data)
     d = evaluate(RotationEnsemble(load_runner(onnx_file), 4), data)
     np.testing.assert_allclose(d["pred_uv"], c["pred_uv"], atol=1e-3)

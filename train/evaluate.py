@@ -54,7 +54,8 @@ def evaluate(
     of each heatmap's top peak whatever its score (localisation alone, for networks
     not yet confident); visibility: what the network's visibility head calls the corners
     found (_visibility_figures; None without a head: found is the heatmaps' call either
-    way); and per-image pred_uv, found, score, errors (for galleries).
+    way); has_head; and per image pred_uv, found, score, seen, keypoints, has_unit
+    and errors (for galleries, and for pooling sets: pooled).
     """
     model.eval()
     n = len(dataset) if limit is None else min(limit, len(dataset))
@@ -68,13 +69,30 @@ def evaluate(
             losses.append(float(loss_fn(out, kp)["total"]))
         peaks.append(p)
         has_head = out.get("visibility") is not None
-    uv = np.concatenate([p.uv_px for p in peaks])
-    found = np.concatenate([p.found for p in peaks])
-    hidden_calls = called_hidden(
-        np.concatenate([p.score for p in peaks]), np.concatenate([p.seen for p in peaks])
-    )
-    kp = dataset.keypoints[:n]
-    has_unit = dataset.has_unit[:n]
+    per_image = {
+        "pred_uv": np.concatenate([p.uv_px for p in peaks]),
+        "found": np.concatenate([p.found for p in peaks]),
+        "score": np.concatenate([p.score for p in peaks]),
+        "seen": np.concatenate([p.seen for p in peaks]),
+        "keypoints": dataset.keypoints[:n],
+        "has_unit": dataset.has_unit[:n],
+    }
+    return {
+        "n_images": int(n),
+        "loss": float(np.mean(losses)) if losses else None,
+        **figures(per_image, has_head),
+        "ms_per_image": _latency_ms(model, dataset, min(timed_images, n)) if timed_images else None,
+        "has_head": has_head,
+        **per_image,
+    }
+
+
+def figures(per_image: dict, has_head: bool) -> dict:
+    """The metrics of evaluate() (all but n_images, loss and ms_per_image) from its
+    per-image arrays: pred_uv (N, 4, 2), found, score, seen (N, 4), keypoints (N, 4, 3),
+    has_unit (N,). Also errors (N, 4), corner_errors' distances."""
+    uv, found, kp, has_unit = (per_image[k] for k in ("pred_uv", "found", "keypoints", "has_unit"))
+    hidden_calls = called_hidden(per_image["score"], per_image["seen"])
     err = corner_errors(uv, found, kp)
     metrics = pck_ap(err[has_unit], reference_lengths(kp)[has_unit])
     visible = kp[..., 2] == 2
@@ -86,15 +104,12 @@ def evaluate(
     any_finite = err_any[np.isfinite(err_any)]
     localisation = pck_ap(err_any, reference_lengths(kp)[has_unit])
     return {
-        "n_images": int(n),
-        "loss": float(np.mean(losses)) if losses else None,
         **metrics,
         "mean_error_px": float(finite.mean()) if finite.size else None,
         "median_error_px": float(np.median(finite)) if finite.size else None,
         "miss_rate": float((visible & ~found).sum() / visible.sum()) if visible.any() else None,
         "false_corner_rate": float((hidden & found).sum() / hidden.sum()) if hidden.any() else None,
         "false_positive_rate": float(found[empty].any(axis=1).mean()) if empty.any() else None,
-        "ms_per_image": _latency_ms(model, dataset, min(timed_images, n)) if timed_images else None,
         "top_peak": {
             "pckm": localisation["pckm"],
             "median_error_px": float(np.median(any_finite)) if any_finite.size else None,
@@ -103,9 +118,22 @@ def evaluate(
         if has_head
         else None,
         "errors": err,
-        "pred_uv": uv,
-        "found": found,
-        "score": np.concatenate([p.score for p in peaks]),
+    }
+
+
+def pooled(results: list[dict]) -> dict:
+    """evaluate()'s results of several sets as one: the metrics over all their images
+    together (figures), n_images summed, ms_per_image the median of the sets'."""
+    if not results:
+        raise DataError("no results to pool")
+    keys = ("pred_uv", "found", "score", "seen", "keypoints", "has_unit")
+    per_image = {k: np.concatenate([r[k] for r in results]) for k in keys}
+    has_head = all(r["has_head"] for r in results)
+    times = [r["ms_per_image"] for r in results if r["ms_per_image"] is not None]
+    return {
+        "n_images": sum(r["n_images"] for r in results),
+        **figures(per_image, has_head),
+        "ms_per_image": float(np.median(times)) if times else None,
     }
 
 
