@@ -736,28 +736,24 @@ def cmd_eval(args: argparse.Namespace) -> dict:
         "top_peak",
         "visibility",
     ]
-    head = {"model": str(args.model)}
-    timing = {"timing": {"batch": 1, "threads": args.threads, "images": EVAL_TIMED_IMAGES}}
-    if len(results) == 1:
-        out = {
-            **head,
-            "data": str(args.data[0]),
-            "views": args.views,
-            **{k: results[0][k] for k in keys},
-            **timing,
-        }
+
+    def figures(result: dict) -> dict:
+        return {k: result[k] for k in keys}
+
+    one = len(results) == 1
+    out = {
+        "model": str(args.model),
+        "data": str(args.data[0]) if one else [str(d) for d in args.data],
+        "views": args.views,
+    }
+    if one:
+        out.update(figures(results[0]))
     else:
-        out = {
-            **head,
-            "data": [str(d) for d in args.data],
-            "views": args.views,
-            "sets": [
-                {"data": str(d), **{k: r[k] for k in keys}}
-                for d, r in zip(args.data, results, strict=True)
-            ],
-            "pooled": {k: v for k, v in pooled(results).items() if k in keys},
-            **timing,
-        }
+        out["sets"] = [
+            {"data": str(d), **figures(r)} for d, r in zip(args.data, results, strict=True)
+        ]
+        out["pooled"] = figures(pooled(results))
+    out["timing"] = {"batch": 1, "threads": args.threads, "images": EVAL_TIMED_IMAGES}
     if args.json:
         atomic_write_text(args.json, _dumps(out) + "\n")
     return out
