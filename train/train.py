@@ -40,6 +40,7 @@ from mixline.progress import Progress
 from mixline.yamlio import ConfigError
 from models.corner_net import build_model, has_visibility_head, pad_to, without_visibility_head
 from models.losses import CornerLoss, positive_mask
+from models.widen import widen
 from train.augment import augment
 from train.config import DataSource, TrainConfig, load_train_config
 from train.curves import plot_curves
@@ -97,21 +98,30 @@ def load_checkpoint_state(path: Path) -> dict:
 
 def load_init_weights(model: torch.nn.Module, path: Path, cfg: TrainConfig) -> None:
     """Load the weights of checkpoint ``path`` into ``model`` (built by ``cfg``);
-    TrainError if it holds another network (name or width, or more stacks) or no
-    weights.
+    TrainError if it holds another network (name, a width neither the config's nor half
+    of it, or more stacks) or no weights.
 
     A checkpoint with fewer stacks fills the first ones and the heads; the stacks it
     lacks keep their closed gates (models.corner_net.GatedStack), so the run starts
-    from the network it holds. A visibility head (models.corner_net) is left behind: it
-    reads the features of the network it was fitted on, which training changes; fit it
-    again afterwards (train/visibility.py)."""
+    from the network it holds. One of half the config's width is widened
+    (models.widen): the run starts from the network it holds, twice as wide. A
+    visibility head (models.corner_net) is left behind: it reads the features of the
+    network it was fitted on, which training changes; fit it again afterwards
+    (train/visibility.py)."""
     ckpt = load_checkpoint_state(path)
     saved = ckpt.get("config", {}).get("model", {}) if isinstance(ckpt, dict) else {}
     want = cfg.model.model_dump()
     saved_stacks = saved.get("stacks", 1)  # checkpoints from before stacks hold one
-    same = all(saved.get(k) == want[k] for k in ("name", "width"))
-    if saved and (not same or saved_stacks > want["stacks"]):
+    saved_width = saved.get("width", want["width"])
+    if saved and (
+        saved.get("name") != want["name"]
+        or want["width"] not in (saved_width, 2 * saved_width)
+        or saved_stacks > want["stacks"]
+    ):
         raise TrainError(f"--init: {path} holds model {saved}, the config asks for {want}")
+    target = model
+    if saved_width != want["width"]:
+        target = build_model(want["name"], width=saved_width, stacks=want["stacks"])
     try:
         state = without_visibility_head(ckpt["model"])
         if has_visibility_head(ckpt["model"]):
@@ -120,7 +130,7 @@ def load_init_weights(model: torch.nn.Module, path: Path, cfg: TrainConfig) -> N
                 "training (train/visibility.py)",
                 flush=True,
             )
-        missing, unexpected = model.load_state_dict(state, strict=False)
+        missing, unexpected = target.load_state_dict(state, strict=False)
     except (KeyError, TypeError, RuntimeError, AttributeError) as exc:
         raise TrainError(f"--init: {path} holds no weights for model {want} ({exc})") from None
     added = tuple(f"stacks.{i}." for i in range(saved_stacks - 1, want["stacks"] - 1))
@@ -134,6 +144,13 @@ def load_init_weights(model: torch.nn.Module, path: Path, cfg: TrainConfig) -> N
         print(
             f"--init: {path} holds {saved_stacks} stack(s); the {len(added)} added start "
             "closed (the network computes what it held)",
+            flush=True,
+        )
+    if target is not model:
+        widen(target, model, seed=cfg.run.seed)
+        print(
+            f"--init: {path} holds width {saved_width}, widened to {want['width']} "
+            "(the network computes what it held)",
             flush=True,
         )
 
