@@ -174,6 +174,25 @@ def test_a_run_with_a_stack_more_starts_from_the_network_it_grows(tiny, tmp_path
         train(_cfg(tiny, tmp_path / "shrunk", epochs=1), init=grown / "last.pt")
 
 
+def test_a_run_twice_as_wide_starts_from_the_network_it_widens(tiny, tmp_path, capsys):
+    first = tmp_path / "first"
+    train(_cfg(tiny, first, epochs=1))
+    wide = tmp_path / "wide"
+    capsys.readouterr()
+    train(
+        _cfg(tiny, wide, model={"name": "fast", "width": 16}, epochs=1, lr=1e-9),
+        init=first / "last.pt",
+    )
+    assert "widened to 16" in capsys.readouterr().out
+    # The loss before training (one step at lr ~0) is the narrow run's after it.
+    assert float(_rows(wide)[0]["val_loss"]) == pytest.approx(
+        float(_rows(first)[0]["val_loss"]), rel=1e-4
+    )
+    # Half the width is not widened back.
+    with pytest.raises(TrainError, match="holds model"):
+        train(_cfg(tiny, tmp_path / "narrowed", epochs=1), init=wide / "last.pt")
+
+
 def test_a_training_set_is_rendered_with_its_overrides(tmp_path):
     from train.config import DataSource
     from train.train import prepare_data
