@@ -63,7 +63,7 @@ def _shares(n_out: int, src: torch.Tensor, shape: tuple, gen: torch.Generator) -
     return share
 
 
-def _check_groups(name: str, wide: nn.GroupNorm, narrow: nn.GroupNorm, src: torch.Tensor):
+def _check_groups(wide: nn.GroupNorm, narrow: nn.GroupNorm, src: torch.Tensor) -> None:
     """WidenError unless each of the wide GroupNorm's groups holds copies of a single
     narrow group, each of its channels equally often (so its mean and variance are that
     group's)."""
@@ -75,7 +75,7 @@ def _check_groups(name: str, wide: nn.GroupNorm, narrow: nn.GroupNorm, src: torc
         counts = torch.bincount(members % size_n, minlength=size_n)
         if len(groups) != 1 or len(torch.unique(counts)) != 1:
             raise WidenError(
-                f"{name}: group {g} of the wide GroupNorm ({wide.num_groups} groups of "
+                f"group {g} of the wide GroupNorm ({wide.num_groups} groups of "
                 f"{size_w}) does not copy one narrow group ({narrow.num_groups} of {size_n})"
             )
 
@@ -90,30 +90,49 @@ def widen(narrow: nn.Module, wide: nn.Module, seed: int = 0) -> None:
     WidenError names the first module that does not map. seed: the shares' draw.
     """
     gen = torch.Generator().manual_seed(seed)
-    modules_n = dict(narrow.named_modules())
-    for name, w_mod in wide.named_modules():
-        n_mod = modules_n.get(name)
-        if n_mod is None or type(n_mod) is not type(w_mod):
-            raise WidenError(f"{name or 'the network'}: no such module in the narrow network")
-        if isinstance(w_mod, nn.Conv2d):
-            if w_mod.groups != 1:
-                raise WidenError(f"{name}: grouped convolutions are not mapped")
-            out_src = copy_of(w_mod.out_channels, n_mod.out_channels)
-            in_src = copy_of(w_mod.in_channels, n_mod.in_channels)
-            weight = n_mod.weight[out_src][:, in_src]
-            share = _shares(len(out_src), in_src, tuple(weight.shape[2:]), gen)
-            w_mod.weight.copy_(weight * share)
-            if w_mod.bias is not None:
-                w_mod.bias.copy_(n_mod.bias[out_src])
-        elif isinstance(w_mod, nn.GroupNorm):
-            src = copy_of(w_mod.num_channels, n_mod.num_channels)
-            _check_groups(name, w_mod, n_mod, src)
-            if w_mod.affine:
-                w_mod.weight.copy_(n_mod.weight[src])
-                w_mod.bias.copy_(n_mod.bias[src])
-        else:
-            for p_name, p_wide in w_mod.named_parameters(recurse=False):
-                p_narrow = getattr(n_mod, p_name)
-                if p_wide.ndim != 4 or p_wide.shape[0] != 1:
-                    raise WidenError(f"{name}.{p_name}: only per-channel (1, C, 1, 1) mapped")
-                p_wide.copy_(p_narrow[:, copy_of(p_wide.shape[1], p_narrow.shape[1])])
+    modules_n, modules_w = dict(narrow.named_modules()), dict(wide.named_modules())
+    for only, there in (
+        (set(modules_n) - set(modules_w), "narrow"),
+        (set(modules_w) - set(modules_n), "wide"),
+    ):
+        if only:
+            raise WidenError(f"{sorted(only)[0]}: only in the {there} network")
+    for name, w_mod in modules_w.items():
+        n_mod = modules_n[name]
+        where = name or "the network"
+        if type(n_mod) is not type(w_mod):
+            raise WidenError(
+                f"{where}: {type(n_mod).__name__} in the narrow network, "
+                f"{type(w_mod).__name__} in the wide one"
+            )
+        try:
+            _widen_module(w_mod, n_mod, gen)
+        except WidenError as exc:
+            raise WidenError(f"{where}: {exc}") from None
+
+
+def _widen_module(w_mod: nn.Module, n_mod: nn.Module, gen: torch.Generator) -> None:
+    """One module's own parameters (``widen``); WidenError says what does not map."""
+    if isinstance(w_mod, nn.Conv2d):
+        shape = ("kernel_size", "stride", "padding", "dilation", "groups")
+        if w_mod.groups != 1 or any(getattr(w_mod, k) != getattr(n_mod, k) for k in shape):
+            raise WidenError("the convolutions differ in more than channels (or are grouped)")
+        out_src = copy_of(w_mod.out_channels, n_mod.out_channels)
+        in_src = copy_of(w_mod.in_channels, n_mod.in_channels)
+        weight = n_mod.weight[out_src][:, in_src]
+        share = _shares(len(out_src), in_src, tuple(weight.shape[2:]), gen)
+        w_mod.weight.copy_(weight * share)
+        if w_mod.bias is not None:
+            w_mod.bias.copy_(n_mod.bias[out_src])
+    elif isinstance(w_mod, nn.GroupNorm):
+        src = copy_of(w_mod.num_channels, n_mod.num_channels)
+        _check_groups(w_mod, n_mod, src)
+        if w_mod.affine:
+            w_mod.weight.copy_(n_mod.weight[src])
+            w_mod.bias.copy_(n_mod.bias[src])
+    else:
+        for p_name, p_wide in w_mod.named_parameters(recurse=False):
+            p_narrow = getattr(n_mod, p_name)
+            if p_wide.ndim != 4 or p_wide.shape[0] != 1:
+                raise WidenError(f"{p_name}: only per-channel (1, C, 1, 1) parameters are mapped")
+            p_wide.copy_(p_narrow[:, copy_of(p_wide.shape[1], p_narrow.shape[1])])

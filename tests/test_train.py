@@ -184,13 +184,19 @@ def test_a_run_twice_as_wide_starts_from_the_network_it_widens(tiny, tmp_path, c
         init=first / "last.pt",
     )
     assert "widened to 16" in capsys.readouterr().out
-    # The loss before training (one step at lr ~0) is the narrow run's after it.
+    # The validation loss after an epoch at lr ~0 is the narrow run's after its epoch.
     assert float(_rows(wide)[0]["val_loss"]) == pytest.approx(
         float(_rows(first)[0]["val_loss"]), rel=1e-4
     )
-    # Half the width is not widened back.
+    # Half the width is not narrowed back; a width that does not map names its module.
     with pytest.raises(TrainError, match="holds model"):
         train(_cfg(tiny, tmp_path / "narrowed", epochs=1), init=wide / "last.pt")
+    w12 = tmp_path / "w12"
+    train(_cfg(tiny, w12, model={"name": "fast", "width": 12}, epochs=1))
+    with pytest.raises(TrainError, match=r"cannot be widened to width 24 \(stem.0.0: 6 channels"):
+        train(
+            _cfg(tiny, tmp_path / "w24", model={"name": "fast", "width": 24}), init=w12 / "last.pt"
+        )
 
 
 def test_a_training_set_is_rendered_with_its_overrides(tmp_path):

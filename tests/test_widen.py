@@ -41,7 +41,8 @@ def test_the_wide_network_computes_what_the_narrow_one_did(name, width, stacks):
     image = torch.rand(2, 1, 64, 96, generator=torch.Generator().manual_seed(1))
     with torch.no_grad():
         a, b = narrow(image), wide(image)
-    assert torch.allclose(a["heatmaps"], b["heatmaps"], atol=1e-5)
+        logit_a, logit_b = (net.heatmap(net.forward_features(image)) for net in (narrow, wide))
+    assert torch.allclose(logit_a, logit_b, atol=1e-5)
     if a["offsets"] is not None:
         assert torch.allclose(a["offsets"], b["offsets"], atol=1e-5)
     # Not by chance: a fresh wide network computes something else.
@@ -68,5 +69,15 @@ def test_groups_that_cannot_keep_their_statistics_are_refused():
     wide = nn.Sequential(nn.Conv2d(1, 48, 1), nn.GroupNorm(8, 48))
     with pytest.raises(WidenError, match="1: group 0 of the wide GroupNorm"):
         widen(narrow, wide)
-    with pytest.raises(WidenError, match="no such module"):
+    with pytest.raises(WidenError, match="0: Conv2d in the narrow network, GroupNorm in the wide"):
         widen(nn.Sequential(nn.Conv2d(1, 8, 1)), nn.Sequential(nn.GroupNorm(2, 8)))
+    with pytest.raises(WidenError, match="0: 6 channels cannot become 12"):
+        widen(nn.Sequential(nn.Conv2d(1, 6, 1)), nn.Sequential(nn.Conv2d(1, 12, 1)))
+    with pytest.raises(WidenError, match="differ in more than channels"):
+        widen(nn.Sequential(nn.Conv2d(1, 8, 1)), nn.Sequential(nn.Conv2d(1, 16, 3)))
+
+
+def test_networks_of_other_shapes_are_refused():
+    # Two stacks into one: the narrow network's second stack has nowhere to go.
+    with pytest.raises(WidenError, match=r"stacks\.0: only in the narrow network"):
+        widen(_narrow("fast", 8, stacks=2), build_model("fast", width=16))

@@ -40,7 +40,7 @@ from mixline.progress import Progress
 from mixline.yamlio import ConfigError
 from models.corner_net import build_model, has_visibility_head, pad_to, without_visibility_head
 from models.losses import CornerLoss, positive_mask
-from models.widen import widen
+from models.widen import WidenError, widen
 from train.augment import augment
 from train.config import DataSource, TrainConfig, load_train_config
 from train.curves import plot_curves
@@ -147,7 +147,12 @@ def load_init_weights(model: torch.nn.Module, path: Path, cfg: TrainConfig) -> N
             flush=True,
         )
     if target is not model:
-        widen(target, model, seed=cfg.run.seed)
+        try:
+            widen(target, model, seed=cfg.run.seed)
+        except WidenError as exc:
+            raise TrainError(
+                f"--init: {path} cannot be widened to width {want['width']} ({exc})"
+            ) from None
         print(
             f"--init: {path} holds width {saved_width}, widened to {want['width']} "
             "(the network computes what it held)",
