@@ -104,7 +104,8 @@ def load_init_weights(model: torch.nn.Module, path: Path, cfg: TrainConfig) -> N
     A checkpoint with fewer stacks fills the first ones and the heads; the stacks it
     lacks keep their closed gates (models.corner_net.GatedStack), so the run starts
     from the network it holds. One of half the config's width is widened
-    (models.widen): the run starts from the network it holds, twice as wide. A
+    (models.widen; widths 8, 16, 32 and 64 map): the run starts from the network it
+    holds, twice as wide. A
     visibility head (models.corner_net) is left behind: it reads the features of the
     network it was fitted on, which training changes; fit it again afterwards
     (train/visibility.py)."""
@@ -121,7 +122,8 @@ def load_init_weights(model: torch.nn.Module, path: Path, cfg: TrainConfig) -> N
         raise TrainError(f"--init: {path} holds model {saved}, the config asks for {want}")
     target = model
     if saved_width != want["width"]:
-        target = build_model(want["name"], width=saved_width, stacks=want["stacks"])
+        with torch.random.fork_rng():  # the run draws what a same-width --init draws
+            target = build_model(want["name"], width=saved_width, stacks=want["stacks"])
     try:
         state = without_visibility_head(ckpt["model"])
         if has_visibility_head(ckpt["model"]):
