@@ -105,10 +105,9 @@ def load_init_weights(model: torch.nn.Module, path: Path, cfg: TrainConfig) -> N
     lacks keep their closed gates (models.corner_net.GatedStack), so the run starts
     from the network it holds. One of half the config's width is widened
     (models.widen; widths 8, 16, 32 and 64 map): the run starts from the network it
-    holds, twice as wide. A
-    visibility head (models.corner_net) is left behind: it reads the features of the
-    network it was fitted on, which training changes; fit it again afterwards
-    (train/visibility.py)."""
+    holds, twice as wide. A visibility head (models.corner_net) is left behind: it
+    reads the features of the network it was fitted on, which training changes; fit it
+    again afterwards (train/visibility.py)."""
     ckpt = load_checkpoint_state(path)
     saved = ckpt.get("config", {}).get("model", {}) if isinstance(ckpt, dict) else {}
     want = cfg.model.model_dump()
