@@ -13,7 +13,10 @@ counter again: the copy is whole only if both readings are the same even number;
 otherwise it tries again, a bounded number of times, and reports "busy" for this
 cycle rather than wait. Stores and loads keep their program order on x86-64 (TSO),
 which the seqlock needs; on weakly ordered CPUs (ARM) it would need fences that Python
-cannot issue, so the link refuses to start there.
+cannot issue, so the link refuses to start there. The counter itself must be stored
+and loaded whole (``_seq_word``): struct writes an integer byte by byte, and a carry
+would then show, for an instant, an even value the counter held updates before (a
+reader that stalled that long would take a torn copy as whole).
 
 Binary layout, little-endian, version 2 (offsets in bytes; version 2 added belt_mm):
 
@@ -60,6 +63,7 @@ offset type      field
 
 from __future__ import annotations
 
+import ctypes
 import platform
 import struct
 import time
@@ -80,7 +84,6 @@ REACHABLE = 1
 CHECKED = 2
 
 _HEADER = struct.Struct("<8sIIII")  # magic, version, slot_count, slot_size, header_size
-_SEQ = struct.Struct("<Q")
 # heartbeat, heartbeat_s, update, timestamp_s, count, belt_mm
 _BODY = struct.Struct("<QdQdI4xd")
 _SEQ_AT, _BODY_AT = 24, 32
@@ -121,6 +124,13 @@ class Snapshot:
     belt_mm: float = 0.0
 
 
+def _seq_word(buf: memoryview) -> ctypes.c_uint64:
+    """The seqlock counter as one aligned 8-byte word of ``buf``: its value is read and
+    written by single loads and stores (x86-64 little-endian, as _check_platform
+    requires; drop it before closing the area, which it holds open)."""
+    return ctypes.c_uint64.from_buffer(buf, _SEQ_AT)
+
+
 def _check_platform() -> None:
     machine = platform.machine().lower()
     if machine not in ("x86_64", "amd64", "i386", "i686"):
@@ -158,6 +168,7 @@ class LinkWriter:
         self._buf[:size] = bytes(size)
         _HEADER.pack_into(self._buf, 0, MAGIC, VERSION, slot_count, SLOT_SIZE, HEADER_SIZE)
         self._seq = 0
+        self._seq_at = _seq_word(self._buf)
         self._heartbeat = 0
         self._update = 0
         self._timestamp = 0.0
@@ -167,11 +178,11 @@ class LinkWriter:
 
     def _begin(self) -> None:
         self._seq = self._seq + 1 | 1  # odd: readers keep off
-        _SEQ.pack_into(self._buf, _SEQ_AT, self._seq)
+        self._seq_at.value = self._seq
 
     def _end(self) -> None:
         self._seq = self._seq + 1 & ~1  # even: the area is whole again
-        _SEQ.pack_into(self._buf, _SEQ_AT, self._seq)
+        self._seq_at.value = self._seq
 
     def _pack_body(self) -> None:
         _BODY.pack_into(
@@ -248,7 +259,7 @@ class LinkWriter:
     def close(self) -> None:
         """Remove the area (readers still attached keep their mapping)."""
         if self._shm is not None:
-            self._buf = None
+            self._seq_at = self._buf = None
             self._shm.close()
             self._shm.unlink()
             self._shm = None
@@ -313,14 +324,15 @@ class LinkReader:
             raise LinkError(f"shared memory {name!r} is smaller than its header says")
         self.name, self.slot_count = name, slot_count
         self._buf = buf
+        self._seq_at = _seq_word(buf)
         self.retries = 0  # tries that found the writer busy, over the reader's life
 
     def read(self, tries: int = READ_TRIES) -> Snapshot | None:
         """The latest consistent copy, or None when the writer was busy on every try
         (take the previous one this cycle)."""
-        buf = self._buf
+        buf, word = self._buf, self._seq_at
         for _ in range(tries):
-            (seq,) = _SEQ.unpack_from(buf, _SEQ_AT)
+            seq = word.value
             if seq & 1:
                 self.retries += 1
                 continue
@@ -330,7 +342,7 @@ class LinkReader:
                 self.retries += 1
                 continue
             slots = bytes(buf[HEADER_SIZE : HEADER_SIZE + count * SLOT_SIZE])
-            (again,) = _SEQ.unpack_from(buf, _SEQ_AT)
+            again = word.value
             if again != seq:
                 self.retries += 1
                 continue
@@ -348,7 +360,7 @@ class LinkReader:
 
     def close(self) -> None:
         if self._shm is not None:
-            self._buf = None
+            self._seq_at = self._buf = None
             self._shm.close()
             self._shm = None
 
