@@ -32,11 +32,12 @@ def unchecked_read(reader: LinkReader) -> rl.Snapshot | None:
     """The same copy without the seqlock's two checks (for contrast only)."""
     buf = reader._buf
     body = bytes(buf[rl._BODY_AT : rl._BODY_AT + rl._BODY.size])
-    heartbeat, heartbeat_s, update, timestamp_s, count = rl._BODY.unpack(body)
+    heartbeat, heartbeat_s, update, timestamp_s, count, belt_mm = rl._BODY.unpack(body)
     if count > reader.slot_count:
         return None
     raw = bytes(buf[rl.HEADER_SIZE : rl.HEADER_SIZE + count * rl.SLOT_SIZE])
-    return rl.Snapshot(0, heartbeat, heartbeat_s, update, timestamp_s, rl._unpack_slots(raw, count))
+    slots = rl._unpack_slots(raw, count)
+    return rl.Snapshot(0, heartbeat, heartbeat_s, update, timestamp_s, slots, belt_mm)
 
 
 def run(cycles: int, cycle_s: float, checked: bool) -> dict:
