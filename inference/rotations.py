@@ -47,13 +47,20 @@ class RotationEnsemble:
     """A corner network (a PyTorch CornerNet or inference.network.OnnxNetwork) run on
     ``views`` quarter-turned views of each image (1, 2: 0 and 180 degrees, or 4), called
     like it: images (B, 1, H, W), H and W multiples of 16 -> {"heatmaps", "offsets",
-    "visibility", "stride"}, merged as the module docstring says (torch tensors)."""
+    "visibility", "stride"}, merged as the module docstring says (torch tensors).
 
-    def __init__(self, network, views: int = 4) -> None:
-        if views not in TURNS:
-            raise ValueError(f"views must be one of {sorted(TURNS)}, got {views}")
+    ``turns`` names the quarter turns to run instead (each 0-3, for instance ``(1,)``: the
+    view turned once alone, as benchmarks/view_failures.py studies each view)."""
+
+    def __init__(self, network, views: int = 4, turns: tuple[int, ...] | None = None) -> None:
+        if turns is None:
+            if views not in TURNS:
+                raise ValueError(f"views must be one of {sorted(TURNS)}, got {views}")
+            turns = TURNS[views]
+        elif not turns or any(k not in (0, 1, 2, 3) for k in turns):
+            raise ValueError(f"turns must be quarter turns 0-3, at least one, got {turns}")
         self.network = network
-        self.turns = TURNS[views]
+        self.turns = tuple(turns)
         # Decoding a network without offsets needs its targets' width (train.evaluate).
         self.sigma_cells = getattr(network, "sigma_cells", None)
 

@@ -85,3 +85,21 @@ def test_a_corner_one_view_finds_is_found_and_one_view_is_the_network_itself():
 def test_an_ensemble_of_an_unknown_size_is_refused():
     with pytest.raises(ValueError, match="views must be one of"):
         RotationEnsemble(BlobFinder([], []), 3)
+
+
+def test_one_turned_view_alone_is_the_network_on_the_turned_image_turned_back():
+    image = _blob((61.2, 14.6))  # 64 x 96: the view turned once is 96 x 64
+    net = BlobFinder([0.9], [0.3])
+    one = RotationEnsemble(net, turns=(1,))(image)
+    assert net.calls == [(96, 64)]
+    peaks = decode(**_args(one))
+    alone = decode(**_args(BlobFinder([0.9], [1.0])(image)))  # the unturned image
+    np.testing.assert_allclose(peaks.uv_px[0, 0], alone.uv_px[0, 0], atol=1e-5)
+    np.testing.assert_allclose(peaks.uv_px[0, 0], [61.2, 14.6], atol=0.1)  # the blob's centre
+    assert peaks.seen[0, 0] == pytest.approx(0.3)
+
+
+@pytest.mark.parametrize("turns", [(), (4,), (0, -1)])
+def test_turns_outside_a_quarter_turn_are_refused(turns):
+    with pytest.raises(ValueError, match="turns must be quarter turns"):
+        RotationEnsemble(BlobFinder([], []), turns=turns)
