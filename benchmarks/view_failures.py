@@ -23,6 +23,7 @@ import cv2
 import numpy as np
 import torch
 
+from data_synth.dataset import contact_sheet, write_png
 from inference.rotations import RotationEnsemble
 from train.data import CocoCorners
 from train.evaluate import evaluate, load_runner
@@ -34,18 +35,16 @@ ZOOM, HALF = 6, 24  # crop: 48 x 48 pixels of the image, drawn 6 times as large
 
 
 def relative_errors(result: dict) -> np.ndarray:
-    """(N, 4) corner errors / reference length; inf where a corner is not found."""
-    ref = reference_lengths(result["keypoints"])
-    with np.errstate(invalid="ignore", divide="ignore"):
-        e = result["errors"] / ref[:, None]
-    return np.where(np.isnan(e), np.inf, e)
+    """(N, 4) corner errors / reference length: inf where a visible corner is not found,
+    nan where a corner is not visible or its image has no reference length (neither is
+    scored, as in train.metrics.pck_ap)."""
+    return result["errors"] / reference_lengths(result["keypoints"])[:, None]
 
 
-def failing_corners(merged: dict, t: float) -> list[tuple[int, int]]:
-    """(image, corner) of the visible corners the merged result places t or more off."""
-    visible = merged["keypoints"][:, :, 2] == 2
-    e = relative_errors(merged)
-    bad = visible & merged["has_unit"][:, None] & (e >= t)
+def failing_corners(merged: dict, errors: np.ndarray, t: float) -> list[tuple[int, int]]:
+    """(image, corner) of the visible corners of images with a unit that the merged
+    result places t or more off; errors: its relative_errors."""
+    bad = merged["has_unit"][:, None] & (errors >= t)  # nan (not scored) compares False
     return [(int(i), int(k)) for i, k in zip(*np.nonzero(bad), strict=True)]
 
 
@@ -81,7 +80,7 @@ def main() -> None:
         views = [evaluate(RotationEnsemble(net, turns=(k,)), data) for k in range(4)]
         e_views = [relative_errors(v) for v in views]
         e_merged = relative_errors(merged)
-        for i, k in failing_corners(merged, args.t):
+        for i, k in failing_corners(merged, e_merged, args.t):
             row = {
                 "data": str(root),
                 "image": data.files[i].name,
@@ -116,10 +115,7 @@ def main() -> None:
         f"{len(rows)} corners off by {args.t} or more; some view placed {split} of them within it"
     )
     if args.png and tiles:
-        while len(tiles) % 4:
-            tiles.append(np.zeros_like(tiles[0]))
-        grid = np.vstack([np.hstack(tiles[j : j + 4]) for j in range(0, len(tiles), 4)])
-        cv2.imwrite(str(args.png), grid, [cv2.IMWRITE_PNG_COMPRESSION, 9])
+        write_png(args.png, contact_sheet(tiles, 4))
     if args.json:
         out = {"data": [str(d) for d in args.data], "t": args.t, "split": split, "corners": rows}
         args.json.write_text(json.dumps(out, indent=1) + "\n")

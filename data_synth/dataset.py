@@ -62,6 +62,13 @@ def write_png(path: Path, image: np.ndarray) -> None:
     atomic_write_bytes(path, buf.tobytes())
 
 
+def contact_sheet(tiles: list[np.ndarray], columns: int) -> np.ndarray:
+    """Tiles of one shape laid out ``columns`` to a row, left to right and top to bottom;
+    the last row filled with black tiles."""
+    tiles = list(tiles) + [np.zeros_like(tiles[0])] * (-len(tiles) % columns)
+    return np.vstack([np.hstack(tiles[i : i + columns]) for i in range(0, len(tiles), columns)])
+
+
 def _round(a, decimals: int) -> list:
     return np.round(np.asarray(a, float), decimals).tolist()
 
@@ -377,10 +384,6 @@ def write_preview(out: Path, records: list[dict], columns: int = 4, scale: float
         text = f"#{r['image']['id']} " + (ann["product"] if ann is not None else "no unit")
         tile = draw_labels(image, ann, text)
         tiles.append(cv2.resize(tile, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA))
-    blank = np.zeros_like(tiles[0])
-    while len(tiles) % columns:
-        tiles.append(blank)
-    rows = [np.hstack(tiles[i : i + columns]) for i in range(0, len(tiles), columns)]
     path = out / "preview.png"
-    write_png(path, np.vstack(rows))
+    write_png(path, contact_sheet(tiles, columns))
     return path

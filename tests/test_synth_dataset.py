@@ -292,3 +292,14 @@ def test_a_further_guidance_camera_leaves_the_datasets_fingerprint_alone(tmp_pat
     both = fingerprint(wide)
     assert fingerprint(wide[: wide.index("\nextra_guidance:")] + "\n") == both
     assert fingerprint(wide.replace("y_mm: [-1100, 1100]", "y_mm: [-550, 550]")) != both
+
+
+def test_a_contact_sheet_lays_tiles_out_by_rows_and_fills_the_last_with_black():
+    from data_synth.dataset import contact_sheet
+
+    tiles = [np.full((2, 3, 3), i + 1, np.uint8) for i in range(5)]
+    sheet = contact_sheet(tiles, 4)
+    assert sheet.shape == (4, 12, 3)  # two rows of four 2 x 3 tiles
+    assert [sheet[0, 3 * c, 0] for c in range(4)] == [1, 2, 3, 4]
+    assert [sheet[2, 3 * c, 0] for c in range(4)] == [5, 0, 0, 0]
+    assert len(tiles) == 5  # the caller's list is left as it was

@@ -211,7 +211,7 @@ def draw_gallery(
     yellow), a missed corner's best peak as a small x with its score."""
     import cv2
 
-    from data_synth.dataset import CORNER_BGR, write_png
+    from data_synth.dataset import CORNER_BGR, contact_sheet, write_png
 
     errors = np.where(np.isnan(result["errors"]), -1.0, result["errors"])
     badness = np.max(errors, axis=1)
@@ -248,7 +248,4 @@ def draw_gallery(
         tiles.append(cv2.resize(tile, None, fx=0.5, fy=0.5, interpolation=cv2.INTER_AREA))
     if not tiles:
         return
-    while len(tiles) % columns:
-        tiles.append(np.zeros_like(tiles[0]))
-    rows = [np.hstack(tiles[j : j + columns]) for j in range(0, len(tiles), columns)]
-    write_png(Path(path), np.vstack(rows))
+    write_png(Path(path), contact_sheet(tiles, columns))
