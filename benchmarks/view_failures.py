@@ -62,15 +62,21 @@ def crop(image: np.ndarray, centre_uv: np.ndarray) -> tuple[np.ndarray, callable
     return cv2.cvtColor(big, cv2.COLOR_GRAY2BGR), at
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+def study_parser(doc: str, columns: int) -> argparse.ArgumentParser:
+    """The arguments of a study of the corners that fail AP(T) (this one and
+    benchmarks/corner_failures.py): --data, --model, --t, --png, --json, --threads."""
+    ap = argparse.ArgumentParser(description=doc.split("\n\n")[0])
     ap.add_argument("--data", type=Path, nargs="+", required=True)
     ap.add_argument("--model", type=Path, default=ROOT / "models" / "reference" / "model.onnx")
     ap.add_argument("--t", type=float, default=0.02, help="AP's threshold (default 0.02)")
-    ap.add_argument("--png", type=Path, help="the crops, four to a row")
+    ap.add_argument("--png", type=Path, help=f"the crops, {columns} to a row")
     ap.add_argument("--json", type=Path)
     ap.add_argument("--threads", type=int, default=2)
-    args = ap.parse_args()
+    return ap
+
+
+def main() -> None:
+    args = study_parser(__doc__, 4).parse_args()
     torch.set_num_threads(args.threads)
     net = load_runner(args.model, threads=args.threads)
     rows, tiles = [], []
