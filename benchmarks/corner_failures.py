@@ -27,14 +27,14 @@ import torch
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
-from view_failures import failing_corners, relative_errors, study_parser  # noqa: E402
+from view_failures import crop, failing_corners, relative_errors, study_parser  # noqa: E402
 
 from data_synth.dataset import contact_sheet, write_png  # noqa: E402
+from inference.locator import CORNER_NAMES as CORNERS  # noqa: E402
 from inference.rotations import RotationEnsemble  # noqa: E402
 from train.data import CocoCorners  # noqa: E402
 from train.evaluate import evaluate, load_runner  # noqa: E402
 
-CORNERS = ("TL", "TR", "BR", "BL")
 BANDS = 5
 ZOOM, HALF = 2, 32  # crop: 64 x 64 pixels of the image, drawn twice as large
 
@@ -81,23 +81,17 @@ def add_tables(a: dict, b: dict) -> dict:
     }
 
 
-def crop(
+def drawn_crop(
     image: np.ndarray, label_uv: np.ndarray, pred_uv: np.ndarray | None, text: str
 ) -> np.ndarray:
-    """The ZOOM-times enlarged 2 HALF square around label_uv (BGR), label and prediction drawn."""
-    c = np.round(label_uv).astype(int)
-    padded = cv2.copyMakeBorder(image, HALF, HALF, HALF, HALF, cv2.BORDER_CONSTANT)
-    patch = cv2.cvtColor(padded[c[1] : c[1] + 2 * HALF, c[0] : c[0] + 2 * HALF], cv2.COLOR_GRAY2BGR)
-    big = cv2.resize(patch, None, fx=ZOOM, fy=ZOOM, interpolation=cv2.INTER_NEAREST)
-
-    def at(uv):
-        return tuple(round((q - o + HALF + 0.5) * ZOOM - 0.5) for q, o in zip(uv, c, strict=True))
-
-    cv2.circle(big, at(label_uv), 5, (0, 255, 0), 1)
+    """view_failures.crop's ZOOM-times enlarged 2 HALF square around label_uv, with the
+    label, the prediction (None: missed) and text drawn."""
+    tile, at = crop(image, label_uv, ZOOM, HALF)
+    cv2.circle(tile, at(label_uv), 5, (0, 255, 0), 1)
     if pred_uv is not None:
-        cv2.drawMarker(big, at(pred_uv), (0, 0, 255), cv2.MARKER_CROSS, 12, 1)
-    cv2.putText(big, text, (3, 13), cv2.FONT_HERSHEY_SIMPLEX, 0.3, (0, 255, 255), 1)
-    return big
+        cv2.drawMarker(tile, at(pred_uv), (0, 0, 255), cv2.MARKER_CROSS, 12, 1)
+    cv2.putText(tile, text, (3, 13), cv2.FONT_HERSHEY_SIMPLEX, 0.3, (0, 255, 255), 1)
+    return tile
 
 
 def main() -> None:
@@ -132,7 +126,7 @@ def main() -> None:
                 pred = result["pred_uv"][i, k] if result["found"][i, k] else None
                 stem = Path(row["image"]).stem
                 text = f"{root.name} {stem} {row['corner']} {row['error']:.3f} {names[i]}"
-                tiles.append(crop(image, kp[i, k, :2], pred, text))
+                tiles.append(drawn_crop(image, kp[i, k, :2], pred, text))
         print(f"{root}: {sum(1 for r in rows if r['data'] == str(root))} corners fail", flush=True)
     print(f"corners failing AP({args.t}) with four views, of those scored:")
     for n in CORNERS:

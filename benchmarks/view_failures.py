@@ -48,16 +48,18 @@ def failing_corners(merged: dict, errors: np.ndarray, t: float) -> list[tuple[in
     return [(int(i), int(k)) for i, k in zip(*np.nonzero(bad), strict=True)]
 
 
-def crop(image: np.ndarray, centre_uv: np.ndarray) -> tuple[np.ndarray, callable]:
-    """A ZOOM-times enlargement of the 2 HALF square around centre_uv (BGR), and the map
+def crop(
+    image: np.ndarray, centre_uv: np.ndarray, zoom: int = ZOOM, half: int = HALF
+) -> tuple[np.ndarray, callable]:
+    """A zoom-times enlargement of the 2 half square around centre_uv (BGR), and the map
     from image pixels to its pixels."""
     c = np.round(centre_uv).astype(int)
-    padded = cv2.copyMakeBorder(image, HALF, HALF, HALF, HALF, cv2.BORDER_CONSTANT)
-    patch = padded[c[1] : c[1] + 2 * HALF, c[0] : c[0] + 2 * HALF]
-    big = cv2.resize(patch, None, fx=ZOOM, fy=ZOOM, interpolation=cv2.INTER_NEAREST)
+    padded = cv2.copyMakeBorder(image, half, half, half, half, cv2.BORDER_CONSTANT)
+    patch = padded[c[1] : c[1] + 2 * half, c[0] : c[0] + 2 * half]
+    big = cv2.resize(patch, None, fx=zoom, fy=zoom, interpolation=cv2.INTER_NEAREST)
 
     def at(uv):
-        return tuple(round((uv[j] - c[j] + HALF + 0.5) * ZOOM - 0.5) for j in (0, 1))
+        return tuple(round((uv[j] - c[j] + half + 0.5) * zoom - 0.5) for j in (0, 1))
 
     return cv2.cvtColor(big, cv2.COLOR_GRAY2BGR), at
 

@@ -43,6 +43,7 @@ import numpy as np
 
 from inference.edges import HIDDEN_REACH, EdgeView, refine_pose_views
 from inference.locator import (
+    CORNER_NAMES,
     LocateConfig,
     Locator,
     corner_shift_mm,
@@ -62,7 +63,6 @@ from mixline.camera import undistort_pixels
 from mixline.cell import Cell, product_targets
 from mixline.config import Product
 
-CORNER_NAMES = ("TL", "TR", "BR", "BL")
 #: How seam_accuracy renders its units (data_synth overrides): a unit in every image, at
 #: the cameras' full resolution, each camera exactly where the cell has it.
 SEAM_RENDER = (
