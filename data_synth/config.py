@@ -20,6 +20,7 @@ from mixline.config import (
     CONFIG_DIR,
     Catalogue,
     CellConfig,
+    CornerName,
     Strict,
     load_catalogue,
     load_cell,
@@ -82,6 +83,11 @@ class UnitSynth(Strict):
     #: nothing more is drawn: the images, and the fingerprint, are those of a config
     #: without the key.
     rail_corner_probability: Probability = 0.0
+    #: Which of the plate's corners (TL, TR, BR, BL) may be the one placed over the
+    #: rail: the unit is turned (within yaw_deg) until one of them is outermost.
+    #: Empty: whichever corner is outermost at the drawn yaw. Left empty, the images
+    #: and the fingerprint are those of a config without the key.
+    rail_corners: list[CornerName] = []
 
 
 class SceneSynth(Strict):
@@ -171,6 +177,8 @@ class SynthSetup:
         synth = self.config.model_dump()
         if synth["unit"]["rail_corner_probability"] == 0:  # draws nothing: as before it
             del synth["unit"]["rail_corner_probability"]
+        if not synth["unit"]["rail_corners"]:  # any corner: as before the key
+            del synth["unit"]["rail_corners"]
         return {
             "synth": synth,
             "cell": cell,

@@ -25,7 +25,7 @@ from data_synth.sensor import SensorParams, expose, to_grey
 from mixline import se3
 from mixline.camera import Camera, scaled_camera
 from mixline.cell import Cell, T_belt_object_on_belt
-from mixline.config import Product
+from mixline.config import CORNER_NAMES, Product
 
 #: A corner counts as occluded when something is this much nearer the camera than it.
 OCCLUSION_TOLERANCE_MM = 5.0
@@ -290,7 +290,8 @@ class Synthesizer:
             T = T_belt_object_on_belt(product, area.mean(axis=1), yaw)
         rail = self.config.unit.rail_corner_probability
         if rail > 0 and rng.random() < rail:  # at 0 nothing drawn: the images of before
-            for _ in range(50):
+            # A large unit, one corner named: 7 % of draws fit, 200 all fail < 1e-6.
+            for _ in range(200):
                 over_rail = self._over_rail(rng, product, rng.uniform(yaw_lo, yaw_hi))
                 if over_rail is not None:
                     T = over_rail
@@ -311,7 +312,8 @@ class Synthesizer:
         """T_belt_object at ``yaw`` with the top plate's outermost corner across the belt,
         on a side drawn at random, where the guidance camera (its nominal pose) sees it
         in front of a point of that side's rail top; None if the unit would then not
-        stand on the belt (or leave the usable area along it)."""
+        stand on the belt (or leave the usable area along it), or if that corner is not
+        one of unit.rail_corners (where any are named)."""
         side = 1.0 if rng.random() < 0.5 else -1.0
         x_lo, x_hi = self.cell.usable_area_mm[0]
         half = self.belt_half_width_mm
@@ -330,6 +332,9 @@ class Synthesizer:
             T_belt_object_on_belt(product, np.zeros(2), yaw), product.top_plate_corners_mm
         )[:, :2]
         k = int(np.argmax(side * centred[:, 1]))
+        allowed = self.config.unit.rail_corners
+        if allowed and CORNER_NAMES[k] not in allowed:
+            return None
         T = T_belt_object_on_belt(product, corner_xy - centred[k], yaw)
         plate = se3.transform_points(T, product.top_plate_corners_mm)[:, :2]
         on_belt = np.all(np.abs(plate[:, 1]) <= half)

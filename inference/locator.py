@@ -51,10 +51,9 @@ from inference.rotations import RotationEnsemble
 from mixline import se3
 from mixline.camera import Camera, scaled_camera, undistort_pixels
 from mixline.cell import Cell, gripper_pose, product_targets
-from mixline.config import CONFIG_DIR, Product, Strict, load_model
+from mixline.config import CONFIG_DIR, CORNER_NAMES, Product, Strict, load_model
 from models.corner_net import MULTIPLE
 
-CORNER_NAMES = ("TL", "TR", "BR", "BL")
 #: An outline fit whose edges scatter more about it (robust 1 sigma, working pixels)
 #: fits something else than the plate's edges.
 MAX_OUTLINE_SCALE_PX = 0.5

@@ -45,8 +45,11 @@ Vec6 = Annotated[list[float], Len(6, 6)]
 Positive = Annotated[float, Field(gt=0)]
 
 
-#: The four corners of the top plate in cell.md's order (TL, TR, BR, BL), as COCO names them.
+#: The four corners of the top plate in cell.md's order, short (as the service and
+#: the logs name them) and as COCO names them.
+CORNER_NAMES = ("TL", "TR", "BR", "BL")
 KEYPOINTS = ["top_left", "top_right", "bottom_right", "bottom_left"]
+CornerName = Literal["TL", "TR", "BR", "BL"]
 
 
 class Strict(BaseModel):

@@ -8,6 +8,7 @@ from data_synth.config import SynthSetup
 from data_synth.scene import Synthesizer, kelvin_rgb, rectangles_overlap
 from mixline import se3
 from mixline.config import CONFIG_DIR
+from mixline.yamlio import ConfigError
 
 N = 160
 
@@ -126,6 +127,34 @@ def test_units_placed_for_the_rail_show_a_corner_over_it(tmp_path, cell):
     without = _setup(tmp_path).fingerprint()
     assert _setup(tmp_path, unit={"rail_corner_probability": 0.0}).fingerprint() == without
     assert _setup(tmp_path, unit={"rail_corner_probability": 0.5}).fingerprint() != without
+
+
+def test_rail_corners_names_the_corner_put_over_the_rail(tmp_path, cell):
+    unit = {
+        "empty_fraction": 0.0,
+        "tilt_max_deg": 0.0,
+        "rail_corner_probability": 1.0,
+        "rail_corners": ["BR"],
+    }
+    synth = Synthesizer(_setup(tmp_path, unit=unit), 3)
+    half = synth.belt_half_width_mm
+    eye = se3.transform_points(se3.invert(cell.T_base_belt), cell.T_base_eth[None, :3, 3])[0]
+    for i in range(12):
+        s = synth.sample(i)
+        T = se3.compose(se3.invert(cell.T_base_belt), s.T_base_object)
+        plate = se3.transform_points(T, s.product.top_plate_corners_mm)
+        # BR, (W, 0, 0) in the object frame, lies farthest across the belt on its side
+        side = np.sign(plate[2, 1])
+        assert np.argmax(side * plate[:, 1]) == 2
+        # ... and the camera sees it in front of that side's rail top (60 mm high).
+        br = plate[2]
+        y = (eye + (60.0 - eye[2]) / (br[2] - eye[2]) * (br - eye))[1]
+        assert half - 1e-6 <= abs(y) <= half + 70 + 1e-6
+    without = _setup(tmp_path).fingerprint()
+    assert _setup(tmp_path, unit={"rail_corners": []}).fingerprint() == without
+    assert _setup(tmp_path, unit={"rail_corners": ["BR"]}).fingerprint() != without
+    with pytest.raises(ConfigError, match=r"unit\.rail_corners"):
+        _setup(tmp_path, unit={"rail_corners": ["FR"]})
 
 
 def test_rectangles_overlap():
