@@ -1,7 +1,9 @@
 """Training curves from metrics.csv as a PNG (drawn with OpenCV: no plotting library).
 
 Left: train and validation loss per epoch (log scale). Right: validation PCKm(0.01),
-AP(0.01) and AP(0.02), as in the paper's training figure.
+AP(0.01) and AP(0.02), as in the paper's training figure, from 0 to 1, or from the
+lowest value rounded down to 0.05 where that is higher (a fine-tune's epochs differ by
+a few thousandths, flat lines on 0 to 1).
 """
 
 from __future__ import annotations
@@ -19,10 +21,21 @@ W, H, M = 560, 380, 60  # panel size and margin, px
 COLOURS = [(200, 80, 30), (30, 120, 230), (40, 160, 40), (160, 40, 160)]
 
 
+def accuracy_floor(series: dict, step: float = 0.05) -> float:
+    """The accuracy panel's lower end: the lowest finite value of the series (each an
+    array of values in [0, 1]) rounded down to a multiple of ``step``; 0 where none is
+    finite."""
+    values = np.concatenate([v[np.isfinite(v)] for v in series.values()] or [np.zeros(0)])
+    if values.size == 0:
+        return 0.0
+    return float(np.clip(np.floor(values.min() / step + 1e-9) * step, 0.0, 1.0 - step))
+
+
 def line_panel(
     title: str, epochs: np.ndarray, series: dict, log: bool, lo=None, hi=None, xlabel="epoch"
 ) -> np.ndarray:
-    """One panel (H, W, 3): each series (name -> values at ``epochs``) a line."""
+    """One panel (H, W, 3): each series (name -> values at ``epochs``) a line, named in
+    its colour on the title's line, right-aligned, clear of every line."""
     img = np.full((H, W, 3), 255, np.uint8)
     values = np.concatenate([v[np.isfinite(v)] for v in series.values()] or [np.zeros(1)])
     if log:
@@ -53,7 +66,12 @@ def line_panel(
     cv2.putText(img, title, (x0, 25), 0, 0.6, (0, 0, 0), 1, cv2.LINE_AA)
     cv2.putText(img, xlabel, (W // 2 - 20, H - 15), 0, 0.45, (0, 0, 0), 1, cv2.LINE_AA)
     cv2.putText(img, f"{emax:g}", (x1 - 20, y0 + 18), 0, 0.4, (0, 0, 0), 1, cv2.LINE_AA)
-    for i, (name, v) in enumerate(series.items()):
+    x_name = x1
+    for i, name in reversed(list(enumerate(series))):
+        x_name -= cv2.getTextSize(name, 0, 0.45, 1)[0][0]
+        cv2.putText(img, name, (x_name, 25), 0, 0.45, COLOURS[i % len(COLOURS)], 1, cv2.LINE_AA)
+        x_name -= 14
+    for i, v in enumerate(series.values()):
         colour = COLOURS[i % len(COLOURS)]
         ok = np.isfinite(v) & ((v > 0) if log else True)
         pts = [to_px(e, val) for e, val in zip(epochs[ok], v[ok], strict=True)]
@@ -61,7 +79,6 @@ def line_panel(
             cv2.line(img, p, q, colour, 2, cv2.LINE_AA)
         for p in pts[-1:]:
             cv2.circle(img, p, 3, colour, -1)
-        cv2.putText(img, name, (x0 + 10, y1 + 20 + 18 * i), 0, 0.45, colour, 1, cv2.LINE_AA)
     return img
 
 
@@ -79,13 +96,13 @@ def plot_curves(csv_path: Path | str, png_path: Path | str) -> None:
     left = line_panel(
         "loss", epochs, {"train": col("train_loss"), "val": col("val_loss")}, log=True
     )
+    accuracy = {
+        "PCKm(0.01)": col("pckm_0.01"),
+        "AP(0.01)": col("ap_0.01"),
+        "AP(0.02)": col("ap_0.02"),
+    }
     right = line_panel(
-        "validation accuracy",
-        epochs,
-        {"PCKm(0.01)": col("pckm_0.01"), "AP(0.01)": col("ap_0.01"), "AP(0.02)": col("ap_0.02")},
-        log=False,
-        lo=0.0,
-        hi=1.0,
+        "validation accuracy", epochs, accuracy, log=False, lo=accuracy_floor(accuracy), hi=1.0
     )
     ok, buf = cv2.imencode(".png", np.hstack([left, right]))
     if not ok:
