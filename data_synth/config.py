@@ -109,6 +109,11 @@ class SceneSynth(Strict):
     neighbour_probability: Probability = 0.3
     #: Things on the floor beyond the belt.
     clutter: IntRange = [3, 10]
+    #: The grey of the belt's guide rails (albedo: 0 black, 1 white). The bundled
+    #: products' plates are 0.80-0.96, and a rail that looks as bright as a plate hides
+    #: the plate's edge against it. For a cell with dark rails, render them so, e.g.
+    #: [0.05, 0.2].
+    rail_grey: UnitRange = [0.3, 0.8]
 
 
 class SensorSynth(Strict):
@@ -123,6 +128,16 @@ class SensorSynth(Strict):
     shot_noise: NonNegativeRange = [0.0, 0.08]
     #: Brightness lost at the image corners (cos^4-like fall-off).
     vignetting: UnitRange = [0.0, 0.35]
+
+
+#: Keys added after datasets were rendered without them, with the value that draws the
+#: images of before. At that value they are left out of the fingerprint, so that those
+#: datasets stay valid.
+LATER_KEYS = {
+    ("unit", "rail_corner_probability"): 0.0,
+    ("unit", "rail_corners"): [],
+    ("scene", "rail_grey"): [0.3, 0.8],
+}
 
 
 class SynthConfig(Strict):
@@ -175,10 +190,9 @@ class SynthSetup:
         cell = self.cell_config.model_dump()
         cell.pop("extra_guidance", None)
         synth = self.config.model_dump()
-        if synth["unit"]["rail_corner_probability"] == 0:  # draws nothing: as before it
-            del synth["unit"]["rail_corner_probability"]
-        if not synth["unit"]["rail_corners"]:  # any corner: as before the key
-            del synth["unit"]["rail_corners"]
+        for (section, key), default in LATER_KEYS.items():
+            if synth[section][key] == default:  # the images of before the key
+                del synth[section][key]
         return {
             "synth": synth,
             "cell": cell,

@@ -408,7 +408,7 @@ class Synthesizer:
                 texture_mm=float(rng.uniform(300, 800)),
             )
         if kind == "rail":
-            return Look(grey(0.3, 0.8), 0.4, float(rng.uniform(0.3, 0.9)))
+            return Look(grey(*self.config.scene.rail_grey), 0.4, float(rng.uniform(0.3, 0.9)))
         if kind == "rubber":
             c = [(0.05, 0.05, 0.05), (0.1, 0.1, 0.3), (0.5, 0.1, 0.05), (0.6, 0.5, 0.1)]
             return Look(c[rng.integers(len(c))], 0.7)

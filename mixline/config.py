@@ -17,7 +17,7 @@ import re
 from collections.abc import Sequence
 from functools import cached_property
 from pathlib import Path
-from typing import Annotated, Literal
+from typing import Annotated, Literal, get_args
 
 import numpy as np
 import yaml
@@ -47,9 +47,9 @@ Positive = Annotated[float, Field(gt=0)]
 
 #: The four corners of the top plate in cell.md's order, short (as the service and
 #: the logs name them) and as COCO names them.
-CORNER_NAMES = ("TL", "TR", "BR", "BL")
-KEYPOINTS = ["top_left", "top_right", "bottom_right", "bottom_left"]
 CornerName = Literal["TL", "TR", "BR", "BL"]
+CORNER_NAMES: tuple[str, ...] = get_args(CornerName)
+KEYPOINTS = ["top_left", "top_right", "bottom_right", "bottom_left"]
 
 
 class Strict(BaseModel):

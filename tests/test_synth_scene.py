@@ -157,6 +157,24 @@ def test_rail_corners_names_the_corner_put_over_the_rail(tmp_path, cell):
         _setup(tmp_path, unit={"rail_corners": ["FR"]})
 
 
+def test_rail_grey_sets_the_rails_look(tmp_path):
+    synth = Synthesizer(_setup(tmp_path, scene={"rail_grey": [0.05, 0.2]}), 2)
+    greys = [
+        np.mean(p.look.rgb)
+        for i in range(4)
+        for p in synth.sample(i).scene.placed
+        if p.part.kind == "rail"
+    ]
+    assert len(greys) >= 8  # both rails in every image
+    # Each channel is the drawn grey times 1 + 5 % noise: the mean of three stays within
+    # 25 % of the range (8 sigma).
+    assert min(greys) >= 0.05 * 0.75 and max(greys) <= 0.2 * 1.25
+    # At its default the key changes nothing: the fingerprint of a config without it.
+    without = _setup(tmp_path).fingerprint()
+    assert _setup(tmp_path, scene={"rail_grey": [0.3, 0.8]}).fingerprint() == without
+    assert _setup(tmp_path, scene={"rail_grey": [0.05, 0.2]}).fingerprint() != without
+
+
 def test_rectangles_overlap():
     square = np.array([[0, 0], [1, 0], [1, 1], [0, 1]], float)
     assert rectangles_overlap(square, square + 0.5)
