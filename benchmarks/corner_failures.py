@@ -30,8 +30,8 @@ sys.path.insert(0, str(ROOT / "benchmarks"))
 from view_failures import crop, failing_corners, relative_errors, study_parser  # noqa: E402
 
 from data_synth.dataset import contact_sheet, write_png  # noqa: E402
-from inference.locator import CORNER_NAMES as CORNERS  # noqa: E402
 from inference.rotations import RotationEnsemble  # noqa: E402
+from mixline.config import CORNER_NAMES as CORNERS  # noqa: E402
 from train.data import CocoCorners  # noqa: E402
 from train.evaluate import evaluate, load_runner  # noqa: E402
 
@@ -100,6 +100,7 @@ def main() -> None:
     net = RotationEnsemble(load_runner(args.model, threads=args.threads), 4)
     table, products, rows, tiles = {}, {}, [], []
     for root in args.data:
+        n_before = len(rows)
         data = CocoCorners(root)
         result = evaluate(net, data)
         errors = relative_errors(result)
@@ -127,7 +128,7 @@ def main() -> None:
                 stem = Path(row["image"]).stem
                 text = f"{root.name} {stem} {row['corner']} {row['error']:.3f} {names[i]}"
                 tiles.append(drawn_crop(image, kp[i, k, :2], pred, text))
-        print(f"{root}: {sum(1 for r in rows if r['data'] == str(root))} corners fail", flush=True)
+        print(f"{root}: {len(rows) - n_before} corners fail", flush=True)
     print(f"corners failing AP({args.t}) with four views, of those scored:")
     for n in CORNERS:
         s, f = table["corners"][n]

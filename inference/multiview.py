@@ -43,7 +43,6 @@ import numpy as np
 
 from inference.edges import HIDDEN_REACH, EdgeView, refine_pose_views
 from inference.locator import (
-    CORNER_NAMES,
     LocateConfig,
     Locator,
     corner_shift_mm,
@@ -61,7 +60,7 @@ from inference.pose import (
 from mixline import se3
 from mixline.camera import undistort_pixels
 from mixline.cell import Cell, product_targets
-from mixline.config import Product
+from mixline.config import CORNER_NAMES, Product
 
 #: How seam_accuracy renders its units (data_synth overrides): a unit in every image, at
 #: the cameras' full resolution, each camera exactly where the cell has it.

@@ -12,9 +12,9 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from inference.locator import CORNER_NAMES, Location, as_grey, image_camera
+from inference.locator import Location, as_grey, image_camera
 from mixline import se3
-from mixline.config import Product
+from mixline.config import CORNER_NAMES, Product
 
 CORNER_BGR = [(40, 40, 230), (40, 200, 40), (230, 90, 30), (20, 210, 230)]
 AXIS_BGR = [(40, 40, 230), (40, 200, 40), (230, 90, 30)]
