@@ -27,6 +27,8 @@ optim:                  # the paper's: Adam, lr 1e-3, halved when the loss stall
   # The paper waits 15 of its epochs (8,400 samples) before halving; ours hold 5,000.
   plateau_patience: 2
   plateau_factor: 0.5
+  schedule: plateau     # or cosine: lr falls to lr_final along half a cosine, per batch
+  lr_final: 0.0         # the cosine's last rate
 augment:
   rotation_deg: 180     # the unit turns: corner names never change
   scale: [0.9, 1.1]

@@ -90,6 +90,41 @@ def test_loss_falls_and_a_run_resumes(tiny, tmp_path):
     assert (out / "config.yaml").exists()
 
 
+def test_the_cosine_schedule_falls_to_its_final_rate_and_resumes(tiny, tmp_path, monkeypatch):
+    import math
+
+    import train.train as train_module
+
+    lr, final = 3e-3, 1e-4
+    out = tmp_path / "run"
+    calls = []
+
+    def crash_after_two(*args):  # after epoch 2's checkpoint and row: a crash there
+        calls.append(args)
+        if len(calls) == 2:
+            raise KeyboardInterrupt
+
+    monkeypatch.setattr(train_module, "plot_curves", crash_after_two)
+    with pytest.raises(KeyboardInterrupt):
+        train(_cfg(tiny, out, schedule="cosine", lr=lr, lr_final=final))
+    monkeypatch.undo()
+    with pytest.raises(TrainError, match=r"optim\.epochs cannot change under the cosine"):
+        train(_cfg(tiny, out, schedule="cosine", lr=lr, lr_final=final, epochs=4), resume=True)
+    train(_cfg(tiny, out, schedule="cosine", lr=lr, lr_final=final), resume=True)
+    # 8 samples in batches of 2: 4 steps an epoch, 12 in all; the rate after epoch e is
+    # the cosine at 4e / 12 of its half-period.
+    want = [final + (lr - final) * (1 + math.cos(math.pi * e / 3)) / 2 for e in (1, 2, 3)]
+    got = [float(r["lr"]) for r in _rows(out)]
+    assert got == pytest.approx(want, rel=1e-6) and got[-1] == pytest.approx(final)
+    straight = tmp_path / "straight"
+    train(_cfg(tiny, straight, schedule="cosine", lr=lr, lr_final=final))
+    wa = torch.load(out / "last.pt", weights_only=True)["model"]
+    wb = torch.load(straight / "last.pt", weights_only=True)["model"]
+    assert all(torch.equal(wa[k], wb[k]) for k in wa)
+    with pytest.raises(ValueError, match=r"lr_final 0\.01 must be below lr 0\.003"):
+        _cfg(tiny, out, schedule="cosine", lr=lr, lr_final=1e-2)
+
+
 def test_runs_are_not_overwritten_or_resumed_with_another_config(tiny, tmp_path, capsys):
     out = tmp_path / "run"
     train(_cfg(tiny, out, epochs=1))

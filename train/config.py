@@ -90,7 +90,20 @@ class OptimConfig(Strict):
     #: halves the learning rate (PyTorch's ReduceLROnPlateau: 15 halves on the 16th).
     plateau_patience: Annotated[int, Field(ge=1)] = 15
     plateau_factor: Annotated[float, Field(gt=0, lt=1)] = 0.5
+    #: plateau: the paper's halving above. cosine: the learning rate falls from ``lr``
+    #: to ``lr_final`` along half a cosine over all ``epochs``, a step per batch (the
+    #: plateau keys are then unused, and a resumed run cannot change ``epochs``).
+    schedule: Literal["plateau", "cosine"] = "plateau"
+    lr_final: Annotated[float, Field(ge=0)] = 0.0
     grad_clip: Positive = 10.0
+
+    @model_validator(mode="after")
+    def _cosine_falls(self) -> OptimConfig:
+        if self.schedule == "cosine" and self.lr_final >= self.lr:
+            raise ValueError(
+                f"lr_final {self.lr_final:g} must be below lr {self.lr:g} for the cosine schedule"
+            )
+        return self
 
 
 class AugmentConfig(Strict):

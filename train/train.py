@@ -5,7 +5,8 @@
 
 Renders the synthetic datasets the config names if they are not there yet (`mixline
 synth`, resumable), then trains with Adam, halving the learning rate when the
-validation loss has not fallen for ``optim.plateau_patience`` epochs. Each epoch
+validation loss has not fallen for ``optim.plateau_patience`` epochs (or, with
+``optim.schedule=cosine``, lowering it along half a cosine to ``optim.lr_final``). Each epoch
 appends a row to RUN/metrics.csv, redraws RUN/curves.png and writes RUN/last.pt (and
 RUN/best.pt when the validation PCKm(0.01) improves), atomically. A checkpoint holds
 the weights, the optimizer and scheduler, the epoch, the best metric, the random
@@ -273,9 +274,15 @@ def train(
         spared_sigma_cells=cfg.target.spared_sigma_cells,
     )
     opt = torch.optim.Adam(model.parameters(), lr=cfg.optim.lr)
-    sched = torch.optim.lr_scheduler.ReduceLROnPlateau(
-        opt, factor=cfg.optim.plateau_factor, patience=cfg.optim.plateau_patience
-    )
+    cosine = cfg.optim.schedule == "cosine"
+    if cosine:  # a step per batch, to lr_final after the last one
+        sched = torch.optim.lr_scheduler.CosineAnnealingLR(
+            opt, T_max=cfg.optim.epochs * len(loader), eta_min=cfg.optim.lr_final
+        )
+    else:
+        sched = torch.optim.lr_scheduler.ReduceLROnPlateau(
+            opt, factor=cfg.optim.plateau_factor, patience=cfg.optim.plateau_patience
+        )
 
     start_epoch, best = 0, -1.0
     last = out / "last.pt"
@@ -285,6 +292,12 @@ def train(
             raise TrainError(f"--resume: no checkpoint {last}")
         ckpt = load_checkpoint_state(last)
         changed = config_changes(ckpt.get("config", {}), cfg)
+        saved_epochs = ckpt.get("config", {}).get("optim", {}).get("epochs")
+        if cosine and not changed and saved_epochs != cfg.optim.epochs:
+            raise TrainError(
+                f"--resume: optim.epochs cannot change under the cosine schedule, which "
+                f"spans them all ({saved_epochs} in {last}, {cfg.optim.epochs} now)"
+            )
         if changed:
             raise TrainError(
                 f"--resume: the config differs from {last}'s in {', '.join(changed)} "
@@ -334,6 +347,8 @@ def train(
             (losses["total"] * world).backward()  # DDP averages: this makes it the batch's
             torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.optim.grad_clip)
             opt.step()
+            if cosine:
+                sched.step()
             batch_loss = losses["total"].detach()
             if world > 1:
                 torch.distributed.all_reduce(batch_loss)
@@ -352,7 +367,8 @@ def train(
                 sigma_cells=cfg.target.sigma_cells,
             )
         val = _shared(world, val)
-        sched.step(val["loss"])
+        if not cosine:
+            sched.step(val["loss"])
         if rank > 0:
             continue
         row = {
