@@ -108,7 +108,8 @@ def test_the_cosine_schedule_falls_to_its_final_rate_and_resumes(tiny, tmp_path,
     with pytest.raises(KeyboardInterrupt):
         train(_cfg(tiny, out, schedule="cosine", lr=lr, lr_final=final))
     monkeypatch.undo()
-    with pytest.raises(TrainError, match=r"optim\.epochs cannot change under the cosine"):
+    refused = r"in optim\.epochs \(only run\.threads may change under the cosine"
+    with pytest.raises(TrainError, match=refused):
         train(_cfg(tiny, out, schedule="cosine", lr=lr, lr_final=final, epochs=4), resume=True)
     train(_cfg(tiny, out, schedule="cosine", lr=lr, lr_final=final), resume=True)
     # 8 samples in batches of 2: 4 steps an epoch, 12 in all; the rate after epoch e is

@@ -71,6 +71,13 @@ class TrainError(RuntimeError):
 RESUMABLE_CHANGES = {"optim.epochs", "run.threads"}
 
 
+def resumable_changes(cfg: TrainConfig) -> set[str]:
+    """RESUMABLE_CHANGES, less ``optim.epochs`` under the cosine schedule, which spans them."""
+    if cfg.optim.schedule == "cosine":
+        return RESUMABLE_CHANGES - {"optim.epochs"}
+    return RESUMABLE_CHANGES
+
+
 def prepare_data(source: DataSource, render: bool = True) -> CocoCorners:
     """The dataset of one DataSource, rendered first when it names a synth run."""
     path = Path(source.path)
@@ -174,13 +181,13 @@ def _flat(d: dict, prefix: str = "") -> dict:
 
 def config_changes(saved: dict, cfg: TrainConfig) -> list[str]:
     """Keys whose values differ between a checkpoint's config and ``cfg`` (both with
-    defaults filled in), apart from RESUMABLE_CHANGES."""
+    defaults filled in), apart from those ``resumable_changes(cfg)`` allows."""
     try:
         before = _flat(TrainConfig.model_validate(saved).model_dump())
     except ValueError:
         return ["(the checkpoint's config is not a valid training config)"]
     now = _flat(cfg.model_dump())
-    keys = sorted((before.keys() | now.keys()) - RESUMABLE_CHANGES)
+    keys = sorted((before.keys() | now.keys()) - resumable_changes(cfg))
     return [k for k in keys if before.get(k) != now.get(k)]
 
 
@@ -292,16 +299,11 @@ def train(
             raise TrainError(f"--resume: no checkpoint {last}")
         ckpt = load_checkpoint_state(last)
         changed = config_changes(ckpt.get("config", {}), cfg)
-        saved_epochs = ckpt.get("config", {}).get("optim", {}).get("epochs")
-        if cosine and not changed and saved_epochs != cfg.optim.epochs:
-            raise TrainError(
-                f"--resume: optim.epochs cannot change under the cosine schedule, which "
-                f"spans them all ({saved_epochs} in {last}, {cfg.optim.epochs} now)"
-            )
         if changed:
+            why = " under the cosine schedule, which spans all the epochs" if cosine else ""
             raise TrainError(
                 f"--resume: the config differs from {last}'s in {', '.join(changed)} "
-                f"(only {', '.join(sorted(RESUMABLE_CHANGES))} may change)"
+                f"(only {', '.join(sorted(resumable_changes(cfg)))} may change{why})"
             )
         model.load_state_dict(ckpt["model"])
         opt.load_state_dict(ckpt["optimizer"])
