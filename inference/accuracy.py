@@ -7,12 +7,18 @@ type (every type is tried), so that any target there is a false one. Errors are
 those of T_eth_object: the distance between the two origins (mm) and the angle of the
 rotation between them (deg), for the pose the pipeline chose and for every pose it
 computed (by method).
+
+A report can keep its rows (one per unit: located or not, why, the errors of each
+pose), so that reports of sets located apart (on two machines, in two sessions) pool
+into the figures one run over all of them gives (pool_reports). Errors are kept to
+1e-6 mm and deg, the same in every report, so the two agree exactly.
 """
 
 from __future__ import annotations
 
 import json
 from collections import Counter
+from collections.abc import Sequence
 from pathlib import Path
 
 import cv2
@@ -25,7 +31,14 @@ from mixline.progress import Progress
 
 
 class AccuracyError(ValueError):
-    """A folder that is not a labelled synthetic set (no poses, unknown types)."""
+    """A folder that is not a labelled synthetic set (no poses, unknown types), or
+    reports that cannot be pooled."""
+
+
+GROUPS = ("all_corners", "hidden_corner")
+#: Decimals kept of each error (mm, deg) and time (ms): what a report's rows hold.
+ERROR_DECIMALS = 6
+MS_DECIMALS = 3
 
 
 def _stats(values: list[float]) -> dict | None:
@@ -120,7 +133,7 @@ def _locate_set(
     of images)."""
     images, units = labelled
     products = list(catalogue.products)
-    groups: dict[str, list] = {"all_corners": [], "hidden_corner": []}
+    groups: dict[str, list] = {g: [] for g in GROUPS}
     no_unit, ms = [], []
     bar = Progress(len(images), f"locate {root.name}", unit="images") if progress else None
     for im in images:
@@ -138,7 +151,10 @@ def _locate_set(
             errors = {}
             for method, pose in loc.poses.items():
                 d_mm, a_rad = se3.pose_difference(pose.T_eth_object, truth)
-                errors[method] = (d_mm, float(np.degrees(a_rad)))
+                errors[method] = (
+                    round(float(d_mm), ERROR_DECIMALS),
+                    round(float(np.degrees(a_rad)), ERROR_DECIMALS),
+                )
             visible = np.asarray(unit["keypoints"]).reshape(4, 3)[:, 2] == 2
             group = "all_corners" if visible.all() else "hidden_corner"
             groups[group].append(
@@ -147,10 +163,12 @@ def _locate_set(
                     "method": loc.pose_method,
                     "errors": errors,
                     "reason": loc.reason,
-                    "recheck_mm": loc.recheck_mm,
+                    "recheck_mm": None
+                    if loc.recheck_mm is None
+                    else round(float(loc.recheck_mm), ERROR_DECIMALS),
                 }
             )
-        ms.append(loc.timing_ms["total"])
+        ms.append(round(float(loc.timing_ms["total"]), MS_DECIMALS))
         if bar:
             bar.update()
     if bar:
@@ -168,12 +186,35 @@ def _report(groups: dict[str, list], no_unit: list[bool], ms: list[float], n_ima
     }
 
 
+def _set_report(root: Path | str, found: tuple, rows: bool) -> dict:
+    """One set's report from _locate_set's output, with its rows if asked."""
+    groups, no_unit, ms, n_images = found
+    out = {"data": str(root), **_report(groups, no_unit, ms, n_images)}
+    if rows:
+        out["rows"] = {**groups, "no_unit": no_unit, "ms": ms}
+    return out
+
+
+def _pooled(data: list[str], found: list[tuple]) -> dict:
+    """The pooled report over several sets' _locate_set outputs."""
+    every: dict[str, list] = {g: [] for g in GROUPS}
+    no_units, ms_all, n_all = [], [], 0
+    for groups, no_unit, ms, n in found:
+        for g in GROUPS:
+            every[g] += groups[g]
+        no_units += no_unit
+        ms_all += ms
+        n_all += n
+    return {"data": data, **_report(every, no_units, ms_all, n_all)}
+
+
 def locate_accuracy(
     locator: Locator,
     root: Path | str,
     catalogue: Catalogue,
     limit: int | None = None,
     progress: bool = True,
+    rows: bool = False,
 ) -> dict:
     """Locate every image of ``root`` (module docstring). Returns {"data", "n_images",
     "all_corners" (units with their four corners visible), "hidden_corner" (units with
@@ -181,12 +222,13 @@ def locate_accuracy(
     was located anyway), "ms_per_image" (median)}; each of the first two
     {"n", "located" (share), "position_mm" and "angle_deg" ({median, p99, max} of the
     chosen pose), "methods_used", "by_method", "reasons" (why not located)}.
-    limit: the first ``limit`` images only (None: all). One unit per image.
+    limit: the first ``limit`` images only (None: all). One unit per image. rows: keep
+    each unit's row ("rows": {"all_corners": [...], "hidden_corner": [...], "no_unit":
+    [located anyway, per image without a unit], "ms": [per image]}) for pool_reports.
     AccuracyError for a folder that is not such a set."""
     root = Path(root)
     labelled = read_labelled_set(root, catalogue, limit)
-    found = _locate_set(locator, root, labelled, catalogue, progress)
-    return {"data": str(root), **_report(*found)}
+    return _set_report(root, _locate_set(locator, root, labelled, catalogue, progress), rows)
 
 
 def pooled_accuracy(
@@ -195,26 +237,102 @@ def pooled_accuracy(
     catalogue: Catalogue,
     limit: int | None = None,
     progress: bool = True,
+    rows: bool = False,
 ) -> dict:
     """locate_accuracy of several sets, and of all their units together: {"sets": [each
     set's result], "pooled": the same keys over every unit of every set, "data" the
     list of folders}. A 99th percentile over a few dozen units is their worst; pooled
-    over sets rendered with different seeds, it is the pipeline's. limit: per set."""
+    over sets rendered with different seeds, it is the pipeline's. limit: per set.
+    rows: each set keeps its rows (locate_accuracy)."""
     roots = [Path(r) for r in roots]
     twice = [r for k, r in enumerate(roots) if r.resolve() in {q.resolve() for q in roots[:k]}]
     if twice:
         raise AccuracyError(f"{twice[0]}: given twice (its units would count twice)")
     labelled = [read_labelled_set(root, catalogue, limit) for root in roots]  # all before any work
-    sets = []
-    every: dict[str, list] = {"all_corners": [], "hidden_corner": []}
-    no_units, ms_all, n_all = [], [], 0
-    for root, labels in zip(roots, labelled, strict=True):
-        groups, no_unit, ms, n = _locate_set(locator, root, labels, catalogue, progress)
-        sets.append({"data": str(root), **_report(groups, no_unit, ms, n)})
-        for g, rows in groups.items():
-            every[g] += rows
-        no_units += no_unit
-        ms_all += ms
-        n_all += n
-    pooled = _report(every, no_units, ms_all, n_all)
-    return {"sets": sets, "pooled": {"data": [str(r) for r in roots], **pooled}}
+    found = [
+        _locate_set(locator, root, labels, catalogue, progress)
+        for root, labels in zip(roots, labelled, strict=True)
+    ]
+    return {
+        "sets": [_set_report(root, f, rows) for root, f in zip(roots, found, strict=True)],
+        "pooled": _pooled([str(r) for r in roots], found),
+    }
+
+
+#: What makes two reports' figures comparable: the same network and locate settings.
+FINGERPRINT = ("model_sha256", "config_sha256")
+
+
+def pool_reports(reports: Sequence[tuple[str, dict]]) -> dict:
+    """Earlier reports pooled, as pooled_accuracy gives them in one run: reports is
+    [(name for messages, a report as ``mixline locate-eval --rows --json`` writes it:
+    one set's or several's)]. Returns {"model", "views", "model_sha256",
+    "config_sha256" (the reports' own), "sets" (every set of every report, in order,
+    with its rows), "pooled"}: itself a report that pools again.
+
+    AccuracyError: a report that is not locate-eval's, or has no rows; reports of
+    another network or other locate settings than the first's (FINGERPRINT); a set in
+    two reports (its units would count twice)."""
+    if not reports:
+        raise AccuracyError("no reports to pool")
+    first_name, first = reports[0]
+    sets: list[dict] = []
+    where: dict[str, str] = {}
+    for name, report in reports:
+        try:
+            prints = {k: report[k] for k in FINGERPRINT}
+            its = report["sets"] if "sets" in report else [report]
+            bare = [str(s["data"]) for s in its if "rows" not in s]
+        except (KeyError, TypeError) as exc:
+            raise AccuracyError(
+                f"{name}: not a locate-eval report ({type(exc).__name__}: {exc})"
+            ) from None
+        if bare:
+            raise AccuracyError(
+                f"{name}: {bare[0]} has no rows; run locate-eval on it again with --rows"
+            )
+        try:
+            found = [_found_from_rows(s) for s in its]
+        except (KeyError, TypeError, ValueError) as exc:
+            raise AccuracyError(
+                f"{name}: its rows are not locate-eval's ({type(exc).__name__}: {exc})"
+            ) from None
+        differ = [k for k in FINGERPRINT if prints[k] != first[k]]
+        if differ:
+            k = differ[0]
+            raise AccuracyError(
+                f"{name}: {k} {prints[k]}, but {first_name} has {first[k]}: "
+                "only reports of one network and one locate config pool"
+            )
+        for s, f in zip(its, found, strict=True):
+            data = str(s["data"])
+            if data in where:
+                raise AccuracyError(
+                    f"{data}: in {where[data]} and in {name} (its units would count twice)"
+                )
+            where[data] = name
+            sets.append((data, f))
+    return {
+        "model": first.get("model"),
+        "views": first.get("views"),
+        **{k: first[k] for k in FINGERPRINT},
+        "sets": [_set_report(data, f, rows=True) for data, f in sets],
+        "pooled": _pooled([data for data, _ in sets], [f for _, f in sets]),
+    }
+
+
+def _found_from_rows(report: dict) -> tuple:
+    """A set report's rows as _locate_set's output (KeyError/TypeError if it has none)."""
+    rows = report["rows"]
+    groups = {g: [dict(r) for r in rows[g]] for g in GROUPS}
+    for g in GROUPS:
+        for r in groups[g]:
+            r["errors"] = {m: (float(e[0]), float(e[1])) for m, e in r["errors"].items()}
+            if r["located"] and r["method"] not in r["errors"]:
+                raise ValueError(f"a located unit without its {r['method']} pose's errors")
+    return (
+        groups,
+        [bool(x) for x in rows["no_unit"]],
+        [float(x) for x in rows["ms"]],
+        int(report["n_images"]),
+    )

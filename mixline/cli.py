@@ -403,13 +403,20 @@ def build_parser() -> argparse.ArgumentParser:
     le = sub.add_parser(
         "locate-eval", help="the locate pipeline's poses on a labelled synthetic set vs the truth"
     )
-    le.add_argument(
+    source = le.add_mutually_exclusive_group(required=True)
+    source.add_argument(
         "--data",
         type=Path,
         nargs="+",
-        required=True,
         metavar="DIR",
         help="mixline synth's output; several: each set and all of them pooled",
+    )
+    source.add_argument(
+        "--pool",
+        type=Path,
+        nargs="+",
+        metavar="REPORT",
+        help="earlier reports (--rows --json), of one network and config: pooled as one run",
     )
     le.add_argument("--model", type=Path, help="ONNX or checkpoint (default: locate.yaml's)")
     le.add_argument(
@@ -417,6 +424,11 @@ def build_parser() -> argparse.ArgumentParser:
     )
     le.add_argument("--json", type=Path, metavar="OUT", help="also write the results here")
     le.add_argument("--limit", type=int, help="only the first N images (of each folder)")
+    le.add_argument(
+        "--rows",
+        action="store_true",
+        help="keep each unit's row in the report, so that --pool can pool it later",
+    )
     le.add_argument(
         "--views",
         type=int,
@@ -890,24 +902,68 @@ def _locate_views(args, cell: Cell, config, model, products, named: list[str]) -
 
 
 def cmd_locate_eval(args: argparse.Namespace, cell: Cell, catalogue: Catalogue) -> dict:
+    import hashlib
+
     from inference.accuracy import AccuracyError, locate_accuracy, pooled_accuracy
     from inference.locator import LocateInputError, Locator, load_locate_config
     from mixline.fileio import atomic_write_text
     from train.evaluate import load_runner
 
+    if args.pool:
+        return _pool_locate_reports(args)
     if args.limit is not None and args.limit < 1:
         raise UsageError(f"--limit must be at least 1, got {args.limit}")
     config, model = load_locate_config(args.config)
     if args.views is not None:
         config = config.model_copy(update={"views": args.views})
-    locator = Locator(cell, load_runner(args.model or model, threads=config.threads), config)
+    model = args.model or model
+    locator = Locator(cell, load_runner(model, threads=config.threads), config)
+    settings = config.model_dump_json(exclude={"model"}).encode()
+    out = {
+        "model": str(model),
+        "views": config.views,
+        # What --pool checks: the same weights and settings, wherever the files were.
+        "model_sha256": _file_digest(model),
+        "config_sha256": hashlib.sha256(settings).hexdigest()[:16],
+    }
     try:
         if len(args.data) == 1:
-            result = locate_accuracy(locator, args.data[0], catalogue, limit=args.limit)
+            result = locate_accuracy(
+                locator, args.data[0], catalogue, limit=args.limit, rows=args.rows
+            )
         else:
-            result = pooled_accuracy(locator, args.data, catalogue, limit=args.limit)
-        out = {"model": str(args.model or model), "views": config.views, **result}
+            result = pooled_accuracy(
+                locator, args.data, catalogue, limit=args.limit, rows=args.rows
+            )
+        out.update(result)
     except (AccuracyError, LocateInputError) as exc:
+        raise UsageError(str(exc)) from None
+    if args.json:
+        atomic_write_text(args.json, _dumps(out) + "\n")
+    return out
+
+
+def _pool_locate_reports(args: argparse.Namespace) -> dict:
+    """locate-eval --pool: earlier reports with their rows, pooled (accuracy.pool_reports)."""
+    from inference.accuracy import AccuracyError, pool_reports
+    from mixline.fileio import atomic_write_text
+
+    given = [k for k in ("model", "views", "limit") if getattr(args, k) is not None]
+    if given:
+        raise UsageError(
+            f"--pool takes the reports' own network and settings; --{given[0]} does not apply"
+        )
+    reports = []
+    for path in args.pool:
+        try:
+            reports.append((str(path), json.loads(Path(path).read_text())))
+        except OSError as exc:
+            raise UsageError(f"cannot read {path}: {exc.strerror}") from None
+        except json.JSONDecodeError as exc:
+            raise UsageError(f"{path}: not JSON ({exc.msg}, line {exc.lineno})") from None
+    try:
+        out = pool_reports(reports)
+    except AccuracyError as exc:
         raise UsageError(str(exc)) from None
     if args.json:
         atomic_write_text(args.json, _dumps(out) + "\n")

@@ -8,13 +8,14 @@ import pytest
 from plate_image import render_plate
 from test_locator import PeaksAt
 
-from inference.accuracy import AccuracyError, locate_accuracy, pooled_accuracy
+from inference.accuracy import AccuracyError, locate_accuracy, pool_reports, pooled_accuracy
 from inference.locator import Locator
 from mixline import se3
 from mixline.camera import scaled_camera
 from mixline.cell import Cell, T_belt_object_on_belt
 from mixline.cli import main
 from mixline.config import load_catalogue
+from mixline.fileio import json_safe
 
 CELL = Cell.load()
 CATALOGUE = load_catalogue()
@@ -163,5 +164,138 @@ def test_the_cli_takes_several_folders(capsys, tmp_path):
         (a, "given twice"),
     ):
         code = main(["locate-eval", "--data", str(a), str(second)])
+        _, err = capsys.readouterr()
+        assert code == 2 and len(err.strip().splitlines()) == 1 and words in err, err
+
+
+def _without_times(report):
+    """A report less its timings (which differ from run to run), through JSON as the
+    CLI writes it."""
+    report = json.loads(json.dumps(json_safe(report)))
+    for part in [report, *report.get("sets", []), report.get("pooled", {})]:
+        part.pop("ms_per_image", None)
+        part.get("rows", {}).pop("ms", None)
+    return report
+
+
+PRINTS = {"model_sha256": "0123456789abcdef", "config_sha256": "fedcba9876543210"}
+
+
+def test_reports_kept_with_their_rows_pool_as_one_run_over_all_their_sets(tmp_path):
+    """Three sets located in one run, and located apart (one, then two) and pooled from
+    their reports: the same figures, set by set and pooled, to the last digit kept."""
+    T = se3.compose(T_ETH_BELT, T_belt_object_on_belt(LARGE, np.array([20.0, -20.0]), 0.5))
+    T2 = se3.compose(T_ETH_BELT, T_belt_object_on_belt(LARGE, np.array([-60.0, 30.0]), 2.0))
+    a = _folder(tmp_path / "a", [(T, None)])
+    b = _folder(tmp_path / "b", [(T2, None), None])
+    c = _folder(tmp_path / "c", [(T, 2), (T2, None)])
+    uv, uv2 = (WORK.project(se3.transform_points(t, LARGE.top_plate_corners_mm)) for t in (T, T2))
+    off = np.array([[0.5, -0.4], [-0.5, 0.3], [0.4, 0.5], [-0.3, -0.5]])
+    peaks = {
+        "a": [uv + off],
+        "b": [uv2 - off, [None] * 4],
+        "c": [[uv[0] + off[0], uv[1], None, uv[3] - off[3]], uv2 + 0.5 * off],
+    }
+
+    def locator(*names):
+        return Locator(CELL, Scripted([p for n in names for p in peaks[n]]))
+
+    one_run = pooled_accuracy(locator("a", "b", "c"), [a, b, c], CATALOGUE, progress=False)
+    first = {**PRINTS, **locate_accuracy(locator("a"), a, CATALOGUE, progress=False, rows=True)}
+    rest = {
+        **PRINTS,
+        **pooled_accuracy(locator("b", "c"), [b, c], CATALOGUE, progress=False, rows=True),
+    }
+    assert "rows" not in one_run["sets"][0] and len(first["rows"]["all_corners"]) == 1
+    reports = [("first.json", json.loads(json.dumps(first))), ("rest.json", rest)]
+    pooled = pool_reports(reports)
+    kept = json.loads(json.dumps(pooled["sets"][2]["rows"]))
+    assert kept == json.loads(json.dumps(rest["sets"][1]["rows"]))
+    expected = _without_times(one_run)
+    got = _without_times(pooled)
+    for s in got["sets"]:
+        s.pop("rows")
+    assert got["sets"] == expected["sets"] and got["pooled"] == expected["pooled"]
+    assert pooled["pooled"]["all_corners"]["n"] == 3 and pooled["pooled"]["hidden_corner"]["n"] == 1
+    assert {k: pooled[k] for k in PRINTS} == PRINTS
+    # The pooled report pools again, with a fourth set: its sets are all there, in order.
+    d = _folder(tmp_path / "d", [None])
+    fourth = {
+        **PRINTS,
+        **locate_accuracy(
+            Locator(CELL, Scripted([[None] * 4])), d, CATALOGUE, progress=False, rows=True
+        ),
+    }
+    again = pool_reports([("pooled.json", pooled), ("fourth.json", fourth)])
+    assert [s["data"] for s in again["sets"]] == [str(a), str(b), str(c), str(d)]
+    assert again["pooled"]["n_images"] == 6 and again["pooled"]["no_unit"] == {"n": 2, "located": 0}
+    # The time per image pooled: the median over every image of every report.
+    times = [t for r in (first, rest["sets"][0], rest["sets"][1]) for t in r["rows"]["ms"]]
+    assert pooled["pooled"]["ms_per_image"] == pytest.approx(float(np.median(times)))
+
+
+def test_reports_that_cannot_pool_are_refused_with_the_reason(tmp_path):
+    T = se3.compose(T_ETH_BELT, T_belt_object_on_belt(LARGE, np.array([20.0, -20.0]), 0.5))
+    a = _folder(tmp_path / "a", [(T, None)])
+    b = _folder(tmp_path / "b", [(T, None)])
+    uv = WORK.project(se3.transform_points(T, LARGE.top_plate_corners_mm))
+
+    def report(root, rows=True, **prints):
+        out = locate_accuracy(
+            Locator(CELL, Scripted([uv])), root, CATALOGUE, progress=False, rows=rows
+        )
+        return {**PRINTS, **prints, **out}
+
+    ra, rb = report(a), report(b)
+    with pytest.raises(
+        AccuracyError, match=r"b.json: .*b has no rows; run locate-eval on it again with --rows"
+    ):
+        pool_reports([("a.json", ra), ("b.json", report(b, rows=False))])
+    with pytest.raises(AccuracyError, match=r"b.json: model_sha256 1111111111111111, but a.json"):
+        pool_reports([("a.json", ra), ("b.json", report(b, model_sha256="1" * 16))])
+    with pytest.raises(AccuracyError, match=r"b.json: config_sha256"):
+        pool_reports([("a.json", ra), ("b.json", report(b, config_sha256="2" * 16))])
+    with pytest.raises(AccuracyError, match=r"in a.json and in again.json \(its units would count"):
+        pool_reports([("a.json", ra), ("b.json", rb), ("again.json", ra)])
+    with pytest.raises(AccuracyError, match=r"x.json: not a locate-eval report"):
+        pool_reports([("x.json", {"n_images": 3})])
+    with pytest.raises(AccuracyError, match="no reports"):
+        pool_reports([])
+
+
+def test_the_cli_pools_reports_written_apart(capsys, tmp_path):
+    """locate-eval --rows --json on each set, then --pool: each report's figures as its
+    set's, and the bundled model's digest carried through; --pool with a network of its
+    own, or a report without rows, is a one-line error."""
+    T = se3.compose(T_ETH_BELT, T_belt_object_on_belt(LARGE, np.array([20.0, -20.0]), 0.5))
+    a = _folder(tmp_path / "a", [(T, None)])
+    b = _folder(tmp_path / "b", [(T, 1), None])
+    paths = {k: tmp_path / f"{k}.json" for k in ("a", "b", "pooled", "bare")}
+    for args in (
+        ["--data", str(a), "--rows", "--json", str(paths["a"])],
+        ["--data", str(b), "--rows", "--json", str(paths["b"])],
+        ["--pool", str(paths["a"]), str(paths["b"]), "--json", str(paths["pooled"])],
+    ):
+        code = main(["locate-eval", *args])
+        _, err = capsys.readouterr()
+        assert code == 0, err
+    ra, rb, pooled = (json.loads(paths[k].read_text()) for k in ("a", "b", "pooled"))
+    assert len(ra["model_sha256"]) == 16 and ra["views"] == 1
+    assert {k: pooled[k] for k in ("model", "views", *PRINTS)} == {
+        k: ra[k] for k in ("model", "views", *PRINTS)
+    }
+    for report, kept in zip((ra, rb), pooled["sets"], strict=True):
+        assert kept == {k: v for k, v in report.items() if k not in ("model", "views", *PRINTS)}
+    assert pooled["pooled"]["n_images"] == 3 and pooled["pooled"]["all_corners"]["n"] == 1
+    assert pooled["pooled"]["hidden_corner"]["n"] == 1 and pooled["pooled"]["no_unit"]["n"] == 1
+    del rb["rows"]
+    paths["bare"].write_text(json.dumps(rb))
+    for args, words in (
+        (["--pool", str(paths["a"]), "--model", "m.onnx"], "--model does not apply"),
+        (["--pool", str(paths["a"]), str(paths["bare"])], "again with --rows"),
+        (["--pool", str(tmp_path / "none.json")], "cannot read"),
+        (["--pool", str(a / "annotations.json")], "not a locate-eval report"),
+    ):
+        code = main(["locate-eval", *args])
         _, err = capsys.readouterr()
         assert code == 2 and len(err.strip().splitlines()) == 1 and words in err, err
