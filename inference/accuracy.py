@@ -120,6 +120,16 @@ def read_labelled_set(
     return images, units
 
 
+def synth_identity(root: Path | str) -> dict | None:
+    """What names a set wherever its folder is: {"seed", "config_fingerprint"} as
+    mixline synth wrote them into its annotations (None: not there)."""
+    try:
+        info = json.loads((Path(root) / "annotations.json").read_text())["info"]
+        return {"seed": int(info["seed"]), "config_fingerprint": str(info["config_fingerprint"])}
+    except (OSError, json.JSONDecodeError, KeyError, TypeError, ValueError):
+        return None
+
+
 def _locate_set(
     locator: Locator,
     root: Path,
@@ -186,10 +196,11 @@ def _report(groups: dict[str, list], no_unit: list[bool], ms: list[float], n_ima
     }
 
 
-def _set_report(root: Path | str, found: tuple, rows: bool) -> dict:
-    """One set's report from _locate_set's output, with its rows if asked."""
+def _set_report(root: Path | str, found: tuple, rows: bool, synth: dict | None) -> dict:
+    """One set's report from _locate_set's output (synth: synth_identity's), with its
+    rows if asked."""
     groups, no_unit, ms, n_images = found
-    out = {"data": str(root), **_report(groups, no_unit, ms, n_images)}
+    out = {"data": str(root), "synth": synth, **_report(groups, no_unit, ms, n_images)}
     if rows:
         out["rows"] = {**groups, "no_unit": no_unit, "ms": ms}
     return out
@@ -228,7 +239,8 @@ def locate_accuracy(
     AccuracyError for a folder that is not such a set."""
     root = Path(root)
     labelled = read_labelled_set(root, catalogue, limit)
-    return _set_report(root, _locate_set(locator, root, labelled, catalogue, progress), rows)
+    found = _locate_set(locator, root, labelled, catalogue, progress)
+    return _set_report(root, found, rows, synth_identity(root))
 
 
 def pooled_accuracy(
@@ -254,7 +266,10 @@ def pooled_accuracy(
         for root, labels in zip(roots, labelled, strict=True)
     ]
     return {
-        "sets": [_set_report(root, f, rows) for root, f in zip(roots, found, strict=True)],
+        "sets": [
+            _set_report(root, f, rows, synth_identity(root))
+            for root, f in zip(roots, found, strict=True)
+        ],
         "pooled": _pooled([str(r) for r in roots], found),
     }
 
@@ -305,19 +320,24 @@ def pool_reports(reports: Sequence[tuple[str, dict]]) -> dict:
                 "only reports of one network and one locate config pool"
             )
         for s, f in zip(its, found, strict=True):
-            data = str(s["data"])
-            if data in where:
+            data, synth = str(s["data"]), s.get("synth")
+            # A set is the same by its folder, or by its seed and config where synth
+            # wrote them (the same set rendered again elsewhere, under another name).
+            keys = [data] + ([json.dumps(synth, sort_keys=True)] if synth else [])
+            seen = [where[k] for k in keys if k in where]
+            if seen:
+                same = f"seed {synth['seed']}, " if synth and data not in where else ""
                 raise AccuracyError(
-                    f"{data}: in {where[data]} and in {name} (its units would count twice)"
+                    f"{data}: in {seen[0]} and in {name} ({same}its units would count twice)"
                 )
-            where[data] = name
-            sets.append((data, f))
+            where.update(dict.fromkeys(keys, name))
+            sets.append((data, synth, f))
     return {
         "model": first.get("model"),
         "views": first.get("views"),
         **{k: first[k] for k in FINGERPRINT},
-        "sets": [_set_report(data, f, rows=True) for data, f in sets],
-        "pooled": _pooled([data for data, _ in sets], [f for _, f in sets]),
+        "sets": [_set_report(data, f, True, synth) for data, synth, f in sets],
+        "pooled": _pooled([data for data, _, _ in sets], [f for _, _, f in sets]),
     }
 
 

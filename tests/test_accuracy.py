@@ -1,6 +1,7 @@
 """The locate pipeline's accuracy on a labelled folder (inference.accuracy)."""
 
 import json
+import shutil
 
 import cv2
 import numpy as np
@@ -36,8 +37,9 @@ class Scripted(PeaksAt):
         return super().__call__(x)
 
 
-def _folder(tmp_path, units):
-    """A COCO folder: one image per entry of units, (T_eth_object, hidden corner) or None."""
+def _folder(tmp_path, units, seed=None):
+    """A COCO folder: one image per entry of units, (T_eth_object, hidden corner) or None;
+    with a seed, the info mixline synth writes (that seed, a fixed config fingerprint)."""
     (tmp_path / "images").mkdir(parents=True)
     images, annotations = [], []
     size = (WORK.width_px, WORK.height_px)
@@ -61,9 +63,10 @@ def _folder(tmp_path, units):
             )
         cv2.imwrite(str(tmp_path / name), (image * 255).round().astype(np.uint8))
         images.append({"id": i, "file_name": name, "width": size[0], "height": size[1]})
-    (tmp_path / "annotations.json").write_text(
-        json.dumps({"images": images, "annotations": annotations, "categories": [{"id": 1}]})
-    )
+    coco = {"images": images, "annotations": annotations, "categories": [{"id": 1}]}
+    if seed is not None:
+        coco["info"] = {"seed": seed, "config_fingerprint": "5a713b043834d6c0"}
+    (tmp_path / "annotations.json").write_text(json.dumps(coco))
     return tmp_path
 
 
@@ -238,6 +241,7 @@ def test_reports_that_cannot_pool_are_refused_with_the_reason(tmp_path):
     T = se3.compose(T_ETH_BELT, T_belt_object_on_belt(LARGE, np.array([20.0, -20.0]), 0.5))
     a = _folder(tmp_path / "a", [(T, None)])
     b = _folder(tmp_path / "b", [(T, None)])
+    c = _folder(tmp_path / "c", [(T, None)], seed=9)
     uv = WORK.project(se3.transform_points(T, LARGE.top_plate_corners_mm))
 
     def report(root, rows=True, **prints):
@@ -257,6 +261,13 @@ def test_reports_that_cannot_pool_are_refused_with_the_reason(tmp_path):
         pool_reports([("a.json", ra), ("b.json", report(b, config_sha256="2" * 16))])
     with pytest.raises(AccuracyError, match=r"in a.json and in again.json \(its units would count"):
         pool_reports([("a.json", ra), ("b.json", rb), ("again.json", ra)])
+    # The same set rendered again under another folder: the same seed and config.
+    shutil.copytree(c, tmp_path / "c-again")
+    rc, rc2 = report(c), report(tmp_path / "c-again")
+    assert rc["synth"] == {"seed": 9, "config_fingerprint": "5a713b043834d6c0"}
+    with pytest.raises(AccuracyError, match=r"c-again: in c.json and in c2.json \(seed 9, its"):
+        pool_reports([("c.json", rc), ("c2.json", rc2)])
+    pool_reports([("c.json", rc), ("b.json", rb)])  # another set: no refusal
     with pytest.raises(AccuracyError, match=r"x.json: not a locate-eval report"):
         pool_reports([("x.json", {"n_images": 3})])
     with pytest.raises(AccuracyError, match="no reports"):
