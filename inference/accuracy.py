@@ -291,7 +291,7 @@ def pool_reports(reports: Sequence[tuple[str, dict]]) -> dict:
     if not reports:
         raise AccuracyError("no reports to pool")
     first_name, first = reports[0]
-    sets: list[dict] = []
+    sets: list[tuple] = []  # (folder, synth_identity, _locate_set's output)
     where: dict[str, str] = {}
     for name, report in reports:
         try:

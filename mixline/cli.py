@@ -427,7 +427,7 @@ def build_parser() -> argparse.ArgumentParser:
     le.add_argument(
         "--rows",
         action="store_true",
-        help="keep each unit's row in the report, so that --pool can pool it later",
+        help="keep each unit's row in the --json file, so that --pool can pool it later",
     )
     le.add_argument(
         "--views",
@@ -911,6 +911,8 @@ def cmd_locate_eval(args: argparse.Namespace, cell: Cell, catalogue: Catalogue) 
 
     if args.pool:
         return _pool_locate_reports(args)
+    if args.rows and not args.json:
+        raise UsageError("--rows keeps each unit's row in the --json file: give --json")
     if args.limit is not None and args.limit < 1:
         raise UsageError(f"--limit must be at least 1, got {args.limit}")
     config, model = load_locate_config(args.config)
@@ -940,6 +942,14 @@ def cmd_locate_eval(args: argparse.Namespace, cell: Cell, catalogue: Catalogue) 
         raise UsageError(str(exc)) from None
     if args.json:
         atomic_write_text(args.json, _dumps(out) + "\n")
+    return _without_rows(out)
+
+
+def _without_rows(report: dict) -> dict:
+    """A locate-eval report as printed: its sets' rows are in the --json file only."""
+    out = {k: v for k, v in report.items() if k != "rows"}
+    if "sets" in out:
+        out["sets"] = [{k: v for k, v in s.items() if k != "rows"} for s in out["sets"]]
     return out
 
 
@@ -967,7 +977,7 @@ def _pool_locate_reports(args: argparse.Namespace) -> dict:
         raise UsageError(str(exc)) from None
     if args.json:
         atomic_write_text(args.json, _dumps(out) + "\n")
-    return out
+    return _without_rows(out)
 
 
 def cmd_seam_eval(args: argparse.Namespace, cell: Cell, catalogue: Catalogue) -> dict:

@@ -288,8 +288,9 @@ def test_the_cli_pools_reports_written_apart(capsys, tmp_path):
         ["--pool", str(paths["a"]), str(paths["b"]), "--json", str(paths["pooled"])],
     ):
         code = main(["locate-eval", *args])
-        _, err = capsys.readouterr()
+        printed, err = capsys.readouterr()
         assert code == 0, err
+        assert '"rows"' not in printed  # in the file only
     ra, rb, pooled = (json.loads(paths[k].read_text()) for k in ("a", "b", "pooled"))
     assert len(ra["model_sha256"]) == 16 and ra["views"] == 1
     assert {k: pooled[k] for k in ("model", "views", *PRINTS)} == {
@@ -303,6 +304,7 @@ def test_the_cli_pools_reports_written_apart(capsys, tmp_path):
     paths["bare"].write_text(json.dumps(rb))
     for args, words in (
         (["--pool", str(paths["a"]), "--model", "m.onnx"], "--model does not apply"),
+        (["--data", str(a), "--rows"], "give --json"),
         (["--pool", str(paths["a"]), str(paths["bare"])], "again with --rows"),
         (["--pool", str(tmp_path / "none.json")], "cannot read"),
         (["--pool", str(a / "annotations.json")], "not a locate-eval report"),
