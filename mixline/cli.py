@@ -963,14 +963,7 @@ def _pool_locate_reports(args: argparse.Namespace) -> dict:
         raise UsageError(
             f"--pool takes the reports' own network and settings; --{given[0]} does not apply"
         )
-    reports = []
-    for path in args.pool:
-        try:
-            reports.append((str(path), json.loads(Path(path).read_text())))
-        except OSError as exc:
-            raise UsageError(f"cannot read {path}: {exc.strerror}") from None
-        except json.JSONDecodeError as exc:
-            raise UsageError(f"{path}: not JSON ({exc.msg}, line {exc.lineno})") from None
+    reports = [(str(path), _read_json(str(path), "--pool")) for path in args.pool]
     try:
         out = pool_reports(reports)
     except AccuracyError as exc:
