@@ -19,10 +19,14 @@ from __future__ import annotations
 
 import json
 import os
+import signal
+import threading
 import time
+from collections import deque
 from collections.abc import Iterable, Sequence
 from concurrent.futures import ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
+from contextlib import closing
 from multiprocessing import get_context
 from pathlib import Path
 
@@ -134,7 +138,11 @@ def make_record(synth: Synthesizer, index: int, out_dir: Path) -> dict:
 _WORKER: dict = {}
 
 
-def _init_worker(setup: SynthSetup, seed: int, out_dir: str, threads: int) -> None:
+def _init_worker(setup: SynthSetup, seed: int, out_dir: str, threads: int, stop) -> None:
+    # Ctrl-C reaches the whole process group: the main process alone handles it, and
+    # tells the workers through `stop`.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    threading.Thread(target=_watch, args=(os.getppid(), stop), daemon=True).start()
     # llvmpipe reads its thread count when the first OpenGL context is made.
     os.environ["LP_NUM_THREADS"] = str(threads)
     # The setup the main process loaded and fingerprinted, not the file read again.
@@ -144,6 +152,16 @@ def _init_worker(setup: SynthSetup, seed: int, out_dir: str, threads: int) -> No
 
 def _work(index: int) -> tuple[int, dict]:
     return index, make_record(_WORKER["synth"], index, _WORKER["out"])
+
+
+def _watch(parent_pid: int, stop, period_s: float = 0.5) -> None:
+    """End this worker, mid-image if need be, once the main process has stopped the run
+    (`stop` set) or is gone (killed: this process is then another's child). An image cut
+    short leaves only a temporary file, which the next run clears."""
+    while not stop.wait(period_s):
+        if os.getppid() != parent_pid:
+            break
+    os._exit(1)
 
 
 # -- the dataset -------------------------------------------------------------------------------
@@ -191,11 +209,13 @@ def _generate(setup, out, n, seed, workers, preview, progress) -> dict:
     t0 = time.monotonic()
     bar = Progress(n, "synth", unit="images", done=n - len(todo)) if progress else None
     try:
-        for index, record in _render(setup, seed, out, todo, workers):
-            atomic_write_json(state / "records" / f"{index:06d}.json", record)
-            records[index] = record
-            if bar:
-                bar.update()
+        # Closed here, not when collected: an interrupted run's workers stop before it ends.
+        with closing(_render(setup, seed, out, todo, workers)) as rendered:
+            for index, record in rendered:
+                atomic_write_json(state / "records" / f"{index:06d}.json", record)
+                records[index] = record
+                if bar:
+                    bar.update()
         seconds = time.monotonic() - t0
         _write_annotations(out, setup, seed, [records[i] for i in range(n)])
         if preview:
@@ -230,18 +250,32 @@ def _render(
             synth.close()
         return
     threads = max(1, (os.cpu_count() or 1) // workers)
+    context = get_context("spawn")
+    stop = context.Event()
     with ProcessPoolExecutor(
         max_workers=workers,
-        mp_context=get_context("spawn"),
+        mp_context=context,
         initializer=_init_worker,
-        initargs=(setup, seed, str(out), threads),
+        initargs=(setup, seed, str(out), threads, stop),
     ) as pool:
+        # Submitted a few ahead of the one awaited, in order. Nothing is cancelled when
+        # interrupted: the workers are stopped instead (`stop`), and the pool gives the
+        # futures left its BrokenProcessPool.
+        queue = deque(pool.submit(_work, index) for index in todo[: 2 * workers])
+        waiting = iter(todo[2 * workers :])
         try:
-            yield from pool.map(_work, todo, chunksize=1)
+            while queue:
+                result = queue.popleft().result()
+                index = next(waiting, None)
+                if index is not None:
+                    queue.append(pool.submit(_work, index))
+                yield result
         except BrokenProcessPool as exc:
             raise SynthError(f"a rendering worker died ({exc}); run again to go on") from None
         except BaseException:
-            pool.shutdown(wait=False, cancel_futures=True)
+            # Interrupted (Ctrl-C, SIGTERM through the CLI, an error here): the workers
+            # stop now rather than after their image, and none outlives this process.
+            stop.set()
             raise
 
 

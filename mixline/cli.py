@@ -22,7 +22,9 @@ import argparse
 import json
 import os
 import re
+import signal
 import sys
+import threading
 from pathlib import Path
 from typing import Any, NoReturn
 
@@ -38,6 +40,8 @@ from mixline.identify import check_distinguishable, identify
 from mixline.yamlio import ConfigError
 
 EXIT_BAD_INPUT = 2
+#: A run stopped by Ctrl-C or SIGTERM (128 + SIGINT, as a shell reports Ctrl-C).
+EXIT_STOPPED = 130
 #: The trained reference corner network (train/train.py on configs/train.yaml).
 REFERENCE_MODEL = Path(__file__).resolve().parent.parent / "models" / "reference" / "model.pt"
 
@@ -1041,18 +1045,30 @@ def _locate_text(results: list[dict]) -> str:
     return "\n".join(json.dumps(json_safe(r), separators=(",", ":")) for r in results)
 
 
+def _interrupt(signum, frame) -> NoReturn:
+    raise KeyboardInterrupt
+
+
 def cmd_synth(args: argparse.Namespace) -> dict:
     from data_synth.dataset import generate  # rendering needs the [render] extra
 
-    summary = generate(
-        args.config,
-        args.out,
-        args.n,
-        args.seed,
-        workers=args.workers,
-        preview=args.preview,
-        overrides=args.overrides,
-    )
+    # SIGTERM (a scheduler's or `kill`'s stop) ends the run as Ctrl-C does: the finished
+    # images are kept, the workers stop with it and the folder's lock is released.
+    main_thread = threading.current_thread() is threading.main_thread()
+    previous = signal.signal(signal.SIGTERM, _interrupt) if main_thread else None
+    try:
+        summary = generate(
+            args.config,
+            args.out,
+            args.n,
+            args.seed,
+            workers=args.workers,
+            preview=args.preview,
+            overrides=args.overrides,
+        )
+    finally:
+        if main_thread:
+            signal.signal(signal.SIGTERM, previous)
     rate = summary["images_per_s"]
     print(
         f"synth: {summary['n']} images in {args.out} ({summary['rendered']} rendered now"
@@ -1529,6 +1545,13 @@ def main(argv: list[str] | None = None) -> int:
                 out = cmd_synth(args)
             except SynthError as exc:
                 raise UsageError(str(exc)) from None
+            except KeyboardInterrupt:
+                print(
+                    f"mixline: synth stopped; the images finished in {args.out} are kept:"
+                    " run the same command again to go on",
+                    file=sys.stderr,
+                )
+                return EXIT_STOPPED
             print(_dumps(out))
             return 0
         cell = Cell.load(args.cell)

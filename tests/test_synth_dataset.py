@@ -2,6 +2,11 @@
 
 import json
 import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
 
 import cv2
 import numpy as np
@@ -303,3 +308,94 @@ def test_a_contact_sheet_lays_tiles_out_by_rows_and_fills_the_last_with_black():
     assert [sheet[0, 3 * c, 0] for c in range(4)] == [1, 2, 3, 4]
     assert [sheet[2, 3 * c, 0] for c in range(4)] == [5, 0, 0, 0]
     assert len(tiles) == 5  # the caller's list is left as it was
+
+
+def _children(pid):
+    """Pids of the live (not zombie) processes whose parent is `pid`."""
+    found = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            # "pid (comm) state ppid ...": comm may hold spaces, so split after its ")".
+            state, ppid = stat.read_text().rsplit(")", 1)[1].split()[:2]
+        except (OSError, IndexError, ValueError):
+            continue
+        if int(ppid) == pid and state != "Z":
+            found.append(int(stat.parent.name))
+    return found
+
+
+def _alive(pids):
+    alive = []
+    for pid in pids:
+        try:
+            state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+        except (OSError, IndexError):
+            continue
+        if state != "Z":
+            alive.append(pid)
+    return alive
+
+
+def _wait(condition, timeout_s=60.0):
+    end = time.monotonic() + timeout_s
+    while not condition():
+        if time.monotonic() > end:
+            return False
+        time.sleep(0.1)
+    return True
+
+
+def _synth_with_workers_then(sig, tmp_path):
+    """Start `mixline synth --workers 2`, send `sig` once an image is done; the run's
+    (process, its worker pids, folder, stderr) after it has ended."""
+    out = tmp_path / "ds"
+    command = ["synth", "--out", str(out), "--n", "60", "--seed", "5", "--workers", "2"]
+    run = subprocess.Popen(
+        [sys.executable, "-m", "mixline.cli", *command],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        assert _wait(lambda: any((out / ".synth" / "records").glob("*.json")), 240)
+        workers = [p for p in _children(run.pid) if "spawn_main" in _cmdline(p)]
+        assert len(workers) == 2
+        run.send_signal(sig)
+        err = run.communicate(timeout=60)[1]
+    finally:
+        run.kill()
+    return run, workers, out, err
+
+
+def _cmdline(pid):
+    try:
+        return Path(f"/proc/{pid}/cmdline").read_bytes().decode(errors="replace")
+    except OSError:
+        return ""
+
+
+@pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="reads processes from /proc")
+def test_sigterm_stops_the_run_and_its_workers_and_keeps_the_finished_images(tmp_path):
+    run, workers, out, err = _synth_with_workers_then(signal.SIGTERM, tmp_path)
+    assert run.returncode == 130
+    lines = err.replace("\r", "\n").strip().splitlines()
+    assert lines[-1].startswith("mixline: synth stopped;") and "Traceback" not in err
+    assert _wait(lambda: not _alive(workers), 30), "a worker outlived the run"
+    assert not (out / ".synth" / "lock").exists()
+    records = sorted(p.stem for p in (out / ".synth" / "records").glob("*.json"))
+    assert records and all((out / "images" / f"{r}.png").is_file() for r in records)
+    # The next run goes on from there: it renders only what is missing.
+    n = int(records[-1]) + 1
+    summary = generate(CONFIG, out, n, seed=5, workers=1, progress=False)
+    assert summary["rendered"] == n - len(records)
+
+
+@pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="reads processes from /proc")
+def test_workers_end_when_the_run_is_killed_outright(tmp_path):
+    run, workers, out, _ = _synth_with_workers_then(signal.SIGKILL, tmp_path)
+    assert run.returncode == -signal.SIGKILL
+    assert _wait(lambda: not _alive(workers), 30), "a worker outlived the killed run"
+    # The lock it left names a dead process: the next run takes it over.
+    assert (out / ".synth" / "lock").exists()
+    n = 1 + max(int(p.stem) for p in (out / ".synth" / "records").glob("*.json"))
+    assert generate(CONFIG, out, n, seed=5, workers=1, progress=False)["n"] == n
