@@ -8,6 +8,7 @@ from inference.decode import SEEN
 from models.corner_net import fast_net
 from train.visibility import (
     VisibilityError,
+    false_hidden_threshold,
     fit_logistic,
     fit_weights,
     hidden_logits,
@@ -77,6 +78,20 @@ def test_the_operating_threshold_calls_the_asked_share_hidden():
         operating_threshold(np.array([]), 0.9)
 
 
+def test_the_false_hidden_threshold_calls_at_most_the_asked_share_of_visible_ones():
+    z = np.arange(10.0)
+    t = false_hidden_threshold(z, 0.25)  # 2.5 of 10: the two highest, 8 and 9
+    assert np.mean(z >= t) == pytest.approx(0.2) and 7.0 < t <= 8.0
+    t = false_hidden_threshold(z[::-1], 0.3)  # order does not matter: 7, 8 and 9
+    assert np.mean(z >= t) == pytest.approx(0.3) and 6.0 < t <= 7.0
+    # Three tied at the top: two of four may be called hidden, but not two of the three.
+    tied = np.array([5.0, 1.0, 5.0, 5.0])
+    assert np.mean(tied >= false_hidden_threshold(tied, 0.5)) == 0.0
+    assert np.mean(tied >= false_hidden_threshold(tied, 0.75)) == 0.75
+    with pytest.raises(VisibilityError, match="no visible"):
+        false_hidden_threshold(np.array([]), 0.1)
+
+
 def test_per_corner_weights_fit_each_corner_on_its_own():
     X, hidden = _features(4000, noise=False)
     X = (X - [5.0, 0.0, 0.0]) / [10.0, 0.1, 1.0]  # features of one scale, as a layer's
@@ -121,6 +136,12 @@ def test_the_command_line_turns_faults_into_one_line(tmp_path, capsys):
     assert main(["--checkpoint", str(tmp_path / "none.pt"), "--recall", "1.5", *base]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert err[0].startswith("visibility: no checkpoint file") and "recall" in err[1]
+    assert main(["--checkpoint", "x.pt", "--visible-called-hidden", "0", *base]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == ["visibility: visible_called_hidden must lie in (0, 1), got 0.0"]
+    with pytest.raises(SystemExit):  # one operating point or the other
+        main(["--checkpoint", "x.pt", "--recall", "0.9", "--visible-called-hidden", "0.05", *base])
+    assert "not allowed with argument" in capsys.readouterr().err
     assert not (tmp_path / "o.pt").exists()
 
 

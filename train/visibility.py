@@ -1,7 +1,8 @@
 """Fit a trained corner network's visibility head: which corners it finds are seen.
 
     python train/visibility.py --checkpoint runs/ft8/best.pt --fit data/visfit \\
-        --calibrate data/occl14 data/occl15 [--recall 0.9] --out models/reference/model.pt
+        --calibrate data/occl14 data/occl15 [--recall 0.9 | --visible-called-hidden R] \\
+        --out models/reference/model.pt
 
 A network trained with hidden corners spared (``target.hidden: spared``) finds most of
 them, a few pixels off where the plate's edge meets what hides the corner, and the
@@ -17,10 +18,12 @@ sets (ROC area) is kept.
 
 The head's bias is then set so that its value 0.5 (inference.decode.SEEN) is the
 operating point: the corners it calls hidden are ``--recall`` of the hidden corners
-found in the ``--calibrate`` sets. Images go through the locate pipeline's own resize
-(inference.locator.Locator.corners), so sets at any resolution serve. The checkpoint
-written is the input's with the head's weights and a ``visibility`` record of how it
-was fitted; `mixline export` carries the head into the ONNX file.
+found in the ``--calibrate`` sets, or (``--visible-called-hidden R``) as many hidden
+corners as can be called hidden with at most R of the visible ones. Images go through
+the locate pipeline's own resize (inference.locator.Locator.corners), so sets at any
+resolution serve. The checkpoint written is the input's with the head's weights and a
+``visibility`` record of how it was fitted; `mixline export` carries the head into the
+ONNX file.
 """
 
 from __future__ import annotations
@@ -170,6 +173,18 @@ def operating_threshold(z_hidden: np.ndarray, recall: float) -> float:
     return float(np.quantile(z_hidden, 1 - recall))
 
 
+def false_hidden_threshold(z_visible: np.ndarray, rate: float) -> float:
+    """The lowest logit over which at most ``rate`` of the visible corners (their logits
+    z_visible) are called hidden (a corner is called hidden at or over it)."""
+    if not len(z_visible):
+        raise VisibilityError("no visible corner was found in the calibration sets")
+    z = np.sort(np.asarray(z_visible, dtype=np.float64))[::-1]
+    k = int(np.floor(rate * len(z) + 1e-9))  # as many may be called hidden
+    if k >= len(z):
+        return float(np.nextafter(z[-1], -np.inf))
+    return float(np.nextafter(z[k], np.inf))
+
+
 def with_head(model: CornerNet, name: str, width: int, W, b, threshold: float) -> CornerNet:
     """A copy of ``model`` with a visibility head: P(seen) = sigmoid(threshold - hidden
     logit), so that SEEN (0.5) is where the hidden logit reaches ``threshold``."""
@@ -187,11 +202,22 @@ def with_head(model: CornerNet, name: str, width: int, W, b, threshold: float) -
 
 
 def fit_visibility_head(
-    checkpoint: Path, fit: list[Path], calibrate: list[Path], recall: float, shared: bool | None
+    checkpoint: Path,
+    fit: list[Path],
+    calibrate: list[Path],
+    recall: float | None,
+    shared: bool | None,
+    visible_called_hidden: float | None = None,
 ) -> tuple[CornerNet, dict, dict]:
-    """(the network with its head, the checkpoint's config, a record of the fit)."""
-    if not 0 < recall < 1:
-        raise VisibilityError(f"recall must lie in (0, 1), got {recall}")
+    """(the network with its head, the checkpoint's config, a record of the fit). The
+    operating point is either ``recall`` (the share of the calibration sets' hidden corners
+    to call hidden) or ``visible_called_hidden`` (the most of their visible corners that
+    may be called hidden); exactly one is given."""
+    if (recall is None) == (visible_called_hidden is None):
+        raise VisibilityError("give the operating point as recall or visible_called_hidden")
+    for key, value in (("recall", recall), ("visible_called_hidden", visible_called_hidden)):
+        if value is not None and not 0 < value < 1:
+            raise VisibilityError(f"{key} must lie in (0, 1), got {value}")
     model, config = load_checkpoint(checkpoint)
     net = KeepFeatures(model)
     catalogue = load_catalogue()
@@ -204,13 +230,18 @@ def fit_visibility_head(
     best = max(kinds, key=lambda s: area[s])
     W, b = fits[best]
     z = hidden_logits(W, b, Xc, cc)
-    threshold = operating_threshold(z[hc], recall)
+    if recall is not None:
+        threshold = operating_threshold(z[hc], recall)
+    else:
+        threshold = false_hidden_threshold(z[~hc], visible_called_hidden)
     record = {
         "fit": [str(p) for p in fit],
         "calibrate": [str(p) for p in calibrate],
         "weights": "shared" if best else "per corner",
         "roc_area": {("shared" if s else "per corner"): area[s] for s in kinds},
-        "recall": recall,
+        # What was asked for, and (recall, visible_called_hidden) as they came out.
+        "operating_point": "recall" if recall is not None else "visible_called_hidden",
+        "recall": recall if recall is not None else float(np.mean(z[hc] >= threshold)),
         "visible_called_hidden": float(np.mean(z[~hc] >= threshold)),
         "n_fit": {"hidden": int(hf.sum()), "visible": int((~hf).sum())},
         "n_calibrate": {"hidden": int(hc.sum()), "visible": int((~hc).sum())},
@@ -236,7 +267,15 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument(
         "--calibrate", type=Path, nargs="+", required=True, help="labelled sets for the threshold"
     )
-    ap.add_argument("--recall", type=float, default=0.9, help="hidden corners to call hidden")
+    point = ap.add_mutually_exclusive_group()
+    point.add_argument(
+        "--recall", type=float, help="the share of hidden corners to call hidden (default 0.9)"
+    )
+    point.add_argument(
+        "--visible-called-hidden",
+        type=float,
+        help="instead: the most of the visible corners that may be called hidden",
+    )
     kind = ap.add_mutually_exclusive_group()
     kind.add_argument("--shared", dest="shared", action="store_true", default=None)
     kind.add_argument("--per-corner", dest="shared", action="store_false")
@@ -244,8 +283,16 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     torch.set_num_threads(2)
     try:
+        recall = args.recall
+        if recall is None and args.visible_called_hidden is None:
+            recall = 0.9
         model, _, record = fit_visibility_head(
-            args.checkpoint, args.fit, args.calibrate, args.recall, args.shared
+            args.checkpoint,
+            args.fit,
+            args.calibrate,
+            recall,
+            args.shared,
+            visible_called_hidden=args.visible_called_hidden,
         )
     except (VisibilityError, CheckpointError, AccuracyError, ConfigError) as exc:
         print(f"visibility: {exc}", file=sys.stderr)
