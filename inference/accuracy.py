@@ -20,6 +20,7 @@ import json
 from collections import Counter
 from collections.abc import Sequence
 from pathlib import Path
+from typing import NamedTuple
 
 import cv2
 import numpy as np
@@ -81,13 +82,30 @@ def _summary(rows: list[dict]) -> dict:
     }
 
 
-def read_labelled_set(
-    root: Path, catalogue: Catalogue, limit: int | None
-) -> tuple[list[dict], dict[int, dict]]:
-    """The images of ``root`` (its COCO "images", the first ``limit``) and its units by
-    image id (COCO "annotations"), checked: one unit per image, each with a pose,
-    keypoints and a type of the catalogue, and every image file there. AccuracyError
-    otherwise."""
+class LabelledSet(NamedTuple):
+    """A labelled set as read_labelled_set reads it: its images (COCO "images"), its
+    units by image id (COCO "annotations") and synth: what names it wherever its folder
+    is (synth_identity)."""
+
+    images: list[dict]
+    units: dict[int, dict]
+    synth: dict | None
+
+
+def synth_identity(info) -> dict | None:
+    """{"seed", "config_fingerprint"} from a COCO "info" as mixline synth writes it
+    (None: not there)."""
+    try:
+        return {"seed": int(info["seed"]), "config_fingerprint": str(info["config_fingerprint"])}
+    except (KeyError, TypeError, ValueError):
+        return None
+
+
+def read_labelled_set(root: Path, catalogue: Catalogue, limit: int | None) -> LabelledSet:
+    """The images of ``root`` (its COCO "images", the first ``limit``), its units by
+    image id (COCO "annotations") and its synth_identity, checked: one unit per image,
+    each with a pose, keypoints and a type of the catalogue, and every image file there.
+    AccuracyError otherwise."""
     try:
         coco = json.loads((root / "annotations.json").read_text())
         images = coco["images"][:limit] if limit is not None else coco["images"]
@@ -117,23 +135,13 @@ def read_labelled_set(
     absent = [f for f in files if not f.is_file()]
     if absent:
         raise AccuracyError(f"{absent[0]}: no such image ({len(absent)} of {len(files)} missing)")
-    return images, units
-
-
-def synth_identity(root: Path | str) -> dict | None:
-    """What names a set wherever its folder is: {"seed", "config_fingerprint"} as
-    mixline synth wrote them into its annotations (None: not there)."""
-    try:
-        info = json.loads((Path(root) / "annotations.json").read_text())["info"]
-        return {"seed": int(info["seed"]), "config_fingerprint": str(info["config_fingerprint"])}
-    except (OSError, json.JSONDecodeError, KeyError, TypeError, ValueError):
-        return None
+    return LabelledSet(images, units, synth_identity(coco.get("info")))
 
 
 def _locate_set(
     locator: Locator,
     root: Path,
-    labelled: tuple[list[dict], dict[int, dict]],
+    labelled: LabelledSet,
     catalogue: Catalogue,
     progress: bool,
 ) -> tuple[dict[str, list], list[bool], list[float], int]:
@@ -141,7 +149,7 @@ def _locate_set(
     "all_corners" and "hidden_corner", each row {"located", "method", "errors",
     "reason"}; whether each image without a unit was located; ms per image; the number
     of images)."""
-    images, units = labelled
+    images, units, _ = labelled
     products = list(catalogue.products)
     groups: dict[str, list] = {g: [] for g in GROUPS}
     no_unit, ms = [], []
@@ -240,7 +248,7 @@ def locate_accuracy(
     root = Path(root)
     labelled = read_labelled_set(root, catalogue, limit)
     found = _locate_set(locator, root, labelled, catalogue, progress)
-    return _set_report(root, found, rows, synth_identity(root))
+    return _set_report(root, found, rows, labelled.synth)
 
 
 def pooled_accuracy(
@@ -267,8 +275,8 @@ def pooled_accuracy(
     ]
     return {
         "sets": [
-            _set_report(root, f, rows, synth_identity(root))
-            for root, f in zip(roots, found, strict=True)
+            _set_report(root, f, rows, labels.synth)
+            for root, labels, f in zip(roots, labelled, found, strict=True)
         ],
         "pooled": _pooled([str(r) for r in roots], found),
     }

@@ -310,30 +310,29 @@ def test_a_contact_sheet_lays_tiles_out_by_rows_and_fills_the_last_with_black():
     assert len(tiles) == 5  # the caller's list is left as it was
 
 
+def _state_and_parent(pid):
+    """(state letter, parent pid) of a process, from /proc; None once it is gone."""
+    try:
+        # "pid (comm) state ppid ...": comm may hold spaces, so split after its ")".
+        state, ppid = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[:2]
+        return state, int(ppid)
+    except (OSError, IndexError, ValueError):
+        return None
+
+
 def _children(pid):
     """Pids of the live (not zombie) processes whose parent is `pid`."""
     found = []
-    for stat in Path("/proc").glob("[0-9]*/stat"):
-        try:
-            # "pid (comm) state ppid ...": comm may hold spaces, so split after its ")".
-            state, ppid = stat.read_text().rsplit(")", 1)[1].split()[:2]
-        except (OSError, IndexError, ValueError):
-            continue
-        if int(ppid) == pid and state != "Z":
-            found.append(int(stat.parent.name))
+    for entry in Path("/proc").glob("[0-9]*"):
+        stat = _state_and_parent(entry.name)
+        if stat is not None and stat[0] != "Z" and stat[1] == pid:
+            found.append(int(entry.name))
     return found
 
 
 def _alive(pids):
-    alive = []
-    for pid in pids:
-        try:
-            state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
-        except (OSError, IndexError):
-            continue
-        if state != "Z":
-            alive.append(pid)
-    return alive
+    """Those of `pids` still running (gone or a zombie: not)."""
+    return [p for p in pids if (stat := _state_and_parent(p)) is not None and stat[0] != "Z"]
 
 
 def _wait(condition, timeout_s=60.0):

@@ -71,11 +71,11 @@ class KeepFeatures:
 def gather(locator: Locator, net: KeepFeatures, roots: list[Path], catalogue, desc: str):
     """The corners found above the threshold in the labelled sets ``roots`` (with
     visibility 1 or 2): X (N, C) their head features, hidden (N,) bool, corner (N,) int."""
-    sets = [(root, *read_labelled_set(root, catalogue, None)) for root in roots]
-    total = sum(len(units) for _, _, units in sets)
+    sets = [(root, read_labelled_set(root, catalogue, None)) for root in roots]
+    total = sum(len(labelled.units) for _, labelled in sets)
     X, hidden, corner = [], [], []
     with Progress(total, desc, unit="images") as bar:
-        for root, images, units in sets:
+        for root, (images, units, _) in sets:
             for im in images:
                 unit = units.get(im["id"])
                 if unit is None:
