@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
+from itertools import combinations
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
@@ -383,16 +384,27 @@ class Locator:
         reason)."""
         t_start = time.perf_counter()
         found = self.corners(image)
-        results = [self.from_corners(found, p, t_start) for p in products]
+        # A type whose spacing no set of these corners can match would be refused by its
+        # own pipeline (the size check), so it is tried only when no other type passes:
+        # the result is the same, at one outline fit per image instead of one per type.
+        may_fit = [self.spacing_may_fit(found, p) for p in products]
+        results: list[Location | None] = [
+            self.from_corners(found, p, t_start) if ok else None
+            for p, ok in zip(products, may_fit, strict=True)
+        ]
+        if not any(loc is not None and loc.located for loc in results):
+            results = [
+                loc if loc is not None else self.from_corners(found, p, t_start)
+                for loc, p in zip(results, products, strict=True)
+            ]
 
         def mismatch(loc: Location, p: Product) -> float:
             if loc.plate_size_mm is None:
                 return np.inf
             return float(np.max(np.abs(loc.plate_size_mm - [p.width_mm, p.depth_mm])))
 
-        ranked = sorted(
-            zip(results, products, strict=True), key=lambda lp: (not lp[0].located, mismatch(*lp))
-        )
+        tried = [(loc, p) for loc, p in zip(results, products, strict=True) if loc is not None]
+        ranked = sorted(tried, key=lambda lp: (not lp[0].located, mismatch(*lp)))
         best = ranked[0][0]
         if not best.located and best.plate_size_mm is not None:
             w, d = best.plate_size_mm
@@ -401,6 +413,30 @@ class Locator:
             )
         best.timing_ms["total"] = 1000 * (time.perf_counter() - t_start)
         return best
+
+    def spacing_may_fit(self, found: Found, product: Product) -> bool:
+        """False when from_corners must refuse ``product`` for these corners on the size
+        check: the pose ends on the corners found less any set aside one at a time, never
+        fewer than min_corners, and a subset's largest spacing error is at most its
+        superset's, so if every subset of that least size is more than
+        size_tolerance_mm off, so is whatever set the pose would end on. True whenever
+        that cannot be told (too few corners, a ray that misses the plate's plane)."""
+        cfg = self.config
+        seen = np.flatnonzero(found.found)
+        least = 4 if cfg.pose == "pnp" else max(cfg.min_corners, 2)
+        if len(seen) < least:
+            return True
+        camera = found.camera
+        ideal = undistort_pixels(found.uv_px[seen], camera.K, camera.dist)
+        obj = product.top_plate_corners_mm[seen]
+        try:
+            return any(
+                size_error_mm(ideal[list(s)], obj[list(s)], camera.K, self.T_eth_belt,
+                              product.height_mm) <= cfg.size_tolerance_mm
+                for s in combinations(range(len(seen)), least)
+            )  # fmt: skip
+        except PoseError:
+            return True
 
     def from_corners(
         self, found: Found, product: Product, t_start: float | None = None

@@ -172,32 +172,58 @@ class CornerView:
     T_eth_belt: np.ndarray
 
 
-#: Finite-difference steps of (x mm, y mm, yaw rad) for the plane pose's Jacobians.
-PLANE_STEPS = np.array([1e-3, 1e-3, 1e-6])
+def plane_residual(
+    views: list[CornerView], height_mm: float, p: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """The corners' reprojection residuals for belt-frame parameters p = (x mm, y mm,
+    yaw rad) of the object (T_belt_object) and their exact Jacobian: (r (2N,) px, the
+    projected corners less the found ones, x and y of each corner of each view in turn;
+    J (2N, 3), d r / d p). PoseError when a corner lies behind a camera.
+
+    A corner P of the product is at R_eb (Rz(yaw) P + (x, y, height)) + t_eb in a camera
+    (T_eth_belt = [R_eb | t_eb]), so d/dx, d/dy are R_eb's first two columns and d/dyaw
+    is R_eb (dRz/dyaw P); the pinhole u = (K c)_0 / (K c)_2 of a point c in the camera
+    has d u / d c = (K_0 - u K_2) / (K c)_2 (K_i: K's row i), and likewise v."""
+    c, s = np.cos(p[2]), np.sin(p[2])
+    r, J = [], []
+    for v in views:
+        P = np.asarray(v.xyz_object_mm, float)
+        K = np.asarray(v.K, float)
+        R_eb, t_eb = v.T_eth_belt[:3, :3], v.T_eth_belt[:3, 3]
+        x, y = P[:, 0], P[:, 1]
+        on_belt = np.column_stack([c * x - s * y + p[0], s * x + c * y + p[1], P[:, 2] + height_mm])
+        d_yaw = np.column_stack([-s * x - c * y, c * x - s * y, np.zeros(len(P))])
+        cam = on_belt @ R_eb.T + t_eb
+        if np.any(cam[:, 2] <= 0):
+            raise PoseError("a corner lies behind the camera for this pose")
+        k = cam @ K.T
+        uv = k[:, :2] / k[:, 2:]
+        # d uv / d cam (N, 2, 3), then d cam / d p (N, 3, 3): columns x, y, yaw.
+        d_uv = (K[None, :2, :] - uv[:, :, None] * K[None, 2:, :]) / k[:, 2, None, None]
+        d_cam = np.stack(
+            [np.broadcast_to(R_eb[:, 0], cam.shape), np.broadcast_to(R_eb[:, 1], cam.shape),
+             d_yaw @ R_eb.T], axis=2
+        )  # fmt: skip
+        r.append((uv - v.uv_px).ravel())
+        J.append((d_uv @ d_cam).reshape(-1, 3))
+    return np.concatenate(r), np.concatenate(J)
 
 
-def _plane_fit(views: list[CornerView], height_mm: float, iterations: int):
+def _plane_fit(views: list[CornerView], height_mm: float, iterations: int) -> np.ndarray:
     """Gauss-Newton on the corners' reprojection errors in every view for the belt-frame
     parameters p = (x mm, y mm, yaw rad) (T_belt_object), started from each corner's ray
-    on the plane: (p (3,), the residual function of p)."""
+    on the plane: p (3,)."""
     on_plane = np.concatenate([rays_on_plane(v.uv_px, v.K, v.T_eth_belt, height_mm) for v in views])
     on_product = np.concatenate([v.xyz_object_mm[:, :2] for v in views])
     yaw, t = fit_rigid_2d(on_product, on_plane)
     p = np.array([t[0], t[1], yaw])
-
-    def residual(q):
-        T = T_belt_object(q, height_mm)
-        return np.concatenate(
-            [(project(v.T_eth_belt @ T, v.xyz_object_mm, v.K) - v.uv_px).ravel() for v in views]
-        )
-
     for _ in range(iterations):
-        J = jacobian(residual, p, PLANE_STEPS)
-        step = np.linalg.lstsq(J, -residual(p), rcond=None)[0]
+        r, J = plane_residual(views, height_mm, p)
+        step = np.linalg.lstsq(J, -r, rcond=None)[0]
         p = p + step
         if np.all(np.abs(step) < [1e-7, 1e-7, 1e-10]):
             break
-    return p, residual
+    return p
 
 
 def plane_pose_views(
@@ -212,9 +238,9 @@ def plane_pose_views(
     n = sum(len(v.uv_px) for v in views)
     if n < 2:
         raise PoseError(f"the joint fit needs at least 2 corners, got {n}")
-    p, residual = _plane_fit(views, height_mm, iterations)
-    J = jacobian(residual, p, PLANE_STEPS)
-    rms = float(np.sqrt(np.mean(residual(p).reshape(-1, 2) ** 2) * 2))
+    p = _plane_fit(views, height_mm, iterations)
+    r, J = plane_residual(views, height_mm, p)
+    rms = float(np.sqrt(np.mean(r.reshape(-1, 2) ** 2) * 2))
     return T_belt_object(p, height_mm), sigma_px**2 * np.linalg.pinv(J.T @ J), rms
 
 
@@ -265,17 +291,18 @@ def plane_pose(
     img = np.asarray(uv_px, np.float64).reshape(-1, 2)
     if len(obj) < 2 or len(obj) != len(img):
         raise PoseError(f"the plane-constrained pose needs at least 2 corners, got {len(img)}")
-    p, residual = _plane_fit([CornerView(obj, img, K, T_eth_belt)], height_mm, iterations)
+    T_eth_belt = se3.as_array("T_eth_belt", T_eth_belt, (4, 4))
+    view = CornerView(obj, img, np.asarray(K, np.float64), T_eth_belt)
+    p = _plane_fit([view], height_mm, iterations)
     T = _plane_pose(T_eth_belt, height_mm, p)
-    J = jacobian(residual, p, PLANE_STEPS)
+    J = plane_residual([view], height_mm, p)[1]
     cov_p = sigma_px**2 * np.linalg.pinv(J.T @ J)
-
-    def local(q):  # the 6-DoF local perturbation that takes T to the pose at q
-        Tq = _plane_pose(T_eth_belt, height_mm, q)
-        rot = se3.axis_angle_from_R(Tq[:3, :3] @ T[:3, :3].T)
-        return np.concatenate([rot, Tq[:3, 3] - T[:3, 3]])
-
-    L = jacobian(local, p, PLANE_STEPS)
+    # The 6-DoF local perturbation that takes T to the pose at p + dp, exactly linear:
+    # a turn of d yaw about the belt's normal, a shift along the belt's x and y.
+    R_eb = T_eth_belt[:3, :3]
+    L = np.zeros((6, 3))
+    L[:3, 2] = R_eb[:, 2]
+    L[3:, 0], L[3:, 1] = R_eb[:, 0], R_eb[:, 1]
     return PoseEstimate(
         "plane", T, reprojection_rms(T, obj, img, K), tuple(corners), L @ cov_p @ L.T
     )

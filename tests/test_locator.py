@@ -462,3 +462,40 @@ def test_corner_shift_is_the_largest_distance():
     assert corner_shift_mm(np.eye(4), shifted, pts) == pytest.approx(10.0)
     turned = se3.make_T(se3.Rz(np.pi / 2), [0, 0, 0])  # (100, 0, 0) -> (0, 100, 0)
     assert corner_shift_mm(np.eye(4), turned, pts) == pytest.approx(100.0 * np.sqrt(2))
+
+
+def test_a_type_the_corners_cannot_be_is_tried_only_when_no_type_is_located(monkeypatch):
+    """locate_any runs the pose of a type only where some set of the corners that the
+    pose may end on (down to min_corners) has its spacing; the others would fail the
+    size check. With the unit located, that is the one type, and the result is locate's
+    for it; with none located, every type is tried, as before the screen."""
+    products = list(CATALOGUE.products)
+    T = _unit(xy=(20.0, -20.0), yaw_deg=28.0)
+    image = render_plate(LARGE, T, WORK.K, WORK.dist, (WORK.width_px, WORK.height_px))
+    image = (image * 255).round().astype(np.uint8)
+    uv = _seen(T)
+    locator = Locator(CELL, PeaksAt(uv))
+    found = locator.corners(image)
+    assert [locator.spacing_may_fit(found, p) for p in products] == [p is LARGE for p in products]
+    stray = uv.copy()  # BL where an occluder meets the front edge: three still fit
+    stray[3] += 4.0 * (uv[2] - uv[3]) / np.linalg.norm(uv[2] - uv[3])
+    assert Locator(CELL, PeaksAt(stray)).spacing_may_fit(
+        Locator(CELL, PeaksAt(stray)).corners(image), LARGE
+    )
+    tried = []
+    original = Locator.from_corners
+
+    def spy(self, found, product, t_start=None):
+        tried.append(product.name)
+        return original(self, found, product, t_start)
+
+    monkeypatch.setattr(Locator, "from_corners", spy)
+    loc = locator.locate_any(image, products)
+    assert tried == ["large-955"] and loc.located and loc.product == "large-955"
+    np.testing.assert_array_equal(loc.T_eth_object, locator.locate(image, LARGE).T_eth_object)
+    tried.clear()
+    tilted = Locator(CELL, PeaksAt(_seen(_unit(tilt_deg=4.0))))  # not seated flat: no type
+    none = tilted.locate_any(_blank(), products)
+    assert sorted(tried) == sorted(p.name for p in products) and not none.located
+    first = tilted.locate(_blank(), products[0])
+    assert none.product == first.product and none.reason == first.reason

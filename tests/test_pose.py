@@ -4,9 +4,11 @@ import numpy as np
 import pytest
 
 from inference.pose import (
+    CornerView,
     PoseError,
     perturb,
     plane_pose,
+    plane_residual,
     plate_size_mm,
     pnp,
     project,
@@ -123,3 +125,29 @@ def test_propagation_through_a_fixed_offset_matches_sampling():
     # With no offset, the position sigma is the translation's own.
     sigma_xyz, _ = propagate(lambda X: X, T, cov)
     np.testing.assert_allclose(sigma_xyz, np.sqrt(np.diag(cov)[3:]), rtol=1e-6)
+
+
+def test_the_plane_fits_jacobian_is_its_residuals_derivative():
+    """plane_residual's exact Jacobian against central differences of its residual, for
+    a unit seen by two cameras (the second turned and shifted, its K skewed), away from
+    the solution so that every residual is non-zero."""
+    T = _unit(x=-120.0, y=90.0, yaw_deg=63.0)
+    second = se3.compose(se3.make_T(se3.R_from_rpy([0.2, -0.15, 0.1]), [300, -80, 150]), T_ETH_BELT)
+    K2 = K.copy()
+    K2[0, 1] = 2.5
+    views = [
+        CornerView(CORNERS, project(T, CORNERS, K) + 3.0, K, T_ETH_BELT),
+        CornerView(
+            CORNERS[:3], project(second @ se3.invert(T_ETH_BELT) @ T, CORNERS[:3], K2), K2, second
+        ),
+    ]
+    p = np.array([-110.0, 95.0, np.radians(60.0)])
+    r, J = plane_residual(views, PRODUCT.height_mm, p)
+    assert r.shape == (14,) and J.shape == (14, 3) and np.all(np.abs(r) > 0.1)
+    steps = [1e-4, 1e-4, 1e-7]
+    for i, h in enumerate(steps):
+        e = np.zeros(3)
+        e[i] = h
+        numeric = (plane_residual(views, PRODUCT.height_mm, p + e)[0]
+                   - plane_residual(views, PRODUCT.height_mm, p - e)[0]) / (2 * h)  # fmt: skip
+        np.testing.assert_allclose(J[:, i], numeric, rtol=1e-6, atol=1e-6 * np.abs(numeric).max())
