@@ -85,6 +85,7 @@ class LocateConfig(Strict):
     corner_huber_sigma: Annotated[float, Field(gt=0)] | None = None
     recheck_reach: Annotated[float, Field(gt=HIDDEN_REACH, lt=1)] = 0.5
     recheck_mm: Annotated[float, Field(ge=0)] = 3.0
+    max_turn_sigma_deg: Annotated[float, Field(gt=0)] | None = 0.15
 
 
 def load_locate_config(path: Path | str = CONFIG_DIR / "locate.yaml") -> tuple[LocateConfig, Path]:
@@ -299,13 +300,23 @@ def outline_fit_problem(
     working_scale: float,
     sigma_px: float,
     height_tolerance_mm: float,
+    max_turn_sigma_deg: float | None = None,
 ) -> str:
-    """Why an outline fit is not to be trusted, or "": it must hold edges both ways
-    round (parallel edges alone leave it sliding), fit them closely, agree with the
-    corners found (corner_off_px, their median distance, within 3 sigma), and put the
-    plate (T_belt_object (4, 4) mm, the fit's pose on the belt) at the type's height
-    above the belt (a fit on the lip or a neighbour's edge does not). working_scale: the
-    network's resolution over the image's."""
+    """Why an outline fit is not to be trusted, or "": its covariance must hold the
+    plate's turn (its largest 1-sigma rotation about the camera's axes at most
+    max_turn_sigma_deg; None: not checked), it must hold edges both ways round (parallel
+    edges alone leave it sliding), fit them closely, agree with the corners found
+    (corner_off_px, their median distance, within 3 sigma), and put the plate
+    (T_belt_object (4, 4) mm, the fit's pose on the belt) at the type's height above the
+    belt (a fit on the lip or a neighbour's edge does not). working_scale: the network's
+    resolution over the image's."""
+    if max_turn_sigma_deg is not None:
+        turn_deg = float(np.degrees(np.sqrt(np.max(np.diag(fit.cov_delta)[:3]))))
+        if turn_deg > max_turn_sigma_deg:
+            return (
+                f"it holds the plate's turn to {turn_deg:.2f} deg only (1 sigma; at most "
+                f"{max_turn_sigma_deg:g})"
+            )
     used = {name for name, n in fit.points.items() if n > 0}
     if not (used & {"back", "front"} and used & {"left", "right"}):
         return f"only the {' and '.join(sorted(used))} edge(s) found"
@@ -705,9 +716,11 @@ class Locator:
         offsets = corner_offsets_px(found.camera, fit.T_eth_object, product, loc.uv_px)
         off = float(np.median(offsets[seen]))
         T_belt_object = se3.compose(se3.invert(self.T_eth_belt), fit.T_eth_object)
+        cfg = self.config
         return outline_fit_problem(
-            fit, off, T_belt_object, product, found.r, sigma_px, self.config.height_tolerance_mm
-        )
+            fit, off, T_belt_object, product, found.r, sigma_px, cfg.height_tolerance_mm,
+            cfg.max_turn_sigma_deg,
+        )  # fmt: skip
 
     def _targets(self, loc: Location, product: Product) -> None:
         cell = self.cell

@@ -227,23 +227,20 @@ class MultiLocator:
         (inference.locator): edges found both ways round,
         fitted closely, the corners found within 3 sigma (median over every camera),
         the plate at the type's height above the belt."""
-        # A unit across the seam, split two and two along its length, shows each camera
-        # its near end's edge from outside: the fit then holds its tilt about that length
-        # by little. On 15 units of the wide belt (seed 1) the four worst (2.1-3.9 mm,
-        # up to 1.8 deg) had a 1-sigma turn of 0.17-0.68 deg, the others 0.09 at most.
-        turn_deg = float(np.degrees(np.sqrt(np.max(np.diag(fit.cov_delta)[:3]))))
-        if turn_deg > self.max_turn_sigma_deg:
-            return (
-                f"it holds the plate's turn to {turn_deg:.2f} deg only (1 sigma; at most "
-                f"{self.max_turn_sigma_deg:g})"
-            )
+        # The turn (outline_fit_problem's max_turn_sigma_deg, checked first): a unit
+        # across the seam, split two and two along its length, shows each camera its
+        # near end's edge from outside: the fit then holds its tilt about that length by
+        # little. On 15 units of the wide belt (seed 1) the four worst (2.1-3.9 mm, up to
+        # 1.8 deg) had a 1-sigma turn of 0.17-0.68 deg, the others 0.09 at most.
         # A unit lying across the seam shows each camera its near end's edge from
         # outside (the lip, not the outline). With its long edges alone and the corners,
         # the fit tilted such units by tenths of a degree (2.3 mm off at 0.6 deg on
         # one): refused, as one camera refuses.
         off = float(np.median(_off_px(views, T_belt_object)))
         tolerance = self.config.height_tolerance_mm
-        return outline_fit_problem(fit, off, T_belt_object, product, scale, sigma_px, tolerance)
+        return outline_fit_problem(
+            fit, off, T_belt_object, product, scale, sigma_px, tolerance, self.max_turn_sigma_deg
+        )
 
     def locate(self, images: dict[str, np.ndarray], product: Product) -> MultiLocation:
         """The unit of type ``product`` in one image per camera (by name; a camera may

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 from plate_image import render_plate
 
+from inference.edges import EdgeFit
 from inference.locator import (
     LocateConfig,
     LocateInputError,
@@ -14,6 +15,7 @@ from inference.locator import (
     corner_offsets_px,
     corner_shift_mm,
     image_camera,
+    outline_fit_problem,
     quad_problem,
 )
 from inference.overlay import CORNER_BGR, draw_location
@@ -420,7 +422,10 @@ def test_a_corner_found_where_neither_of_its_edges_is_seen_is_checked_without_it
     BL found 3 px outwards of its place (where a hidden corner's peak lies): the fit
     follows it unopposed, 3.9 mm off at the plate's corners. Fitted again without BL
     (TL, TR, BR and the back and right edges), the corners move by as much: no targets.
-    BL found in its place: the two fits agree and the unit is placed from four."""
+    BL found in its place: the two fits agree and the unit is placed from four. (The
+    turn check is off: with two of its edges lost, this working-resolution fit holds the
+    plate's turn to 0.24 deg, and max_turn_sigma_deg would refuse it first.)"""
+    no_turn_check = LocateConfig(max_turn_sigma_deg=None)
     T = _unit(xy=(20.0, -20.0), yaw_deg=28.0)
     clean = render_plate(LARGE, T, WORK.K, WORK.dist, (WORK.width_px, WORK.height_px))
     uv = _seen(T)
@@ -428,18 +433,20 @@ def test_a_corner_found_where_neither_of_its_edges_is_seen_is_checked_without_it
     image = _no_edge_beyond(image, uv[3], uv[0], uv.mean(0))
     image = (image * 255).round().astype(np.uint8)
     corners = LARGE.top_plate_corners_mm
-    true_bl = Locator(CELL, PeaksAt(list(uv))).locate(image, LARGE)
+    true_bl = Locator(CELL, PeaksAt(list(uv)), no_turn_check).locate(image, LARGE)
     assert true_bl.located and true_bl.reason == "", true_bl.reason
     assert true_bl.poses["edges"].outline["points"]["front"] == 0
     assert true_bl.poses["edges"].outline["points"]["left"] == 0
     assert true_bl.recheck_mm < 0.05 and corner_shift_mm(true_bl.T_eth_object, T, corners) < 0.05
     peaks = list(uv)
     peaks[3] = uv[3] + 3.0 * (uv[3] - uv.mean(0)) / np.linalg.norm(uv[3] - uv.mean(0))
-    unchecked = Locator(CELL, PeaksAt(peaks), LocateConfig(recheck_mm=0.0)).locate(image, LARGE)
+    unchecked = Locator(
+        CELL, PeaksAt(peaks), LocateConfig(recheck_mm=0.0, max_turn_sigma_deg=None)
+    ).locate(image, LARGE)
     assert unchecked.located and unchecked.recheck_mm is None and unchecked.set_aside_px == {}
     leaning_mm = corner_shift_mm(unchecked.T_eth_object, T, corners)
     assert leaning_mm > 3.5, leaning_mm
-    loc = Locator(CELL, PeaksAt(peaks)).locate(image, LARGE)
+    loc = Locator(CELL, PeaksAt(peaks), no_turn_check).locate(image, LARGE)
     assert not loc.located and loc.targets == []
     assert abs(loc.recheck_mm - leaning_mm) < 0.1, (loc.recheck_mm, leaning_mm)
     assert loc.reason == (
@@ -448,10 +455,14 @@ def test_a_corner_found_where_neither_of_its_edges_is_seen_is_checked_without_it
     )
     three = list(peaks)
     three[0] = None  # TL not found either: without BL two corners are left
-    few = Locator(CELL, PeaksAt(three)).locate(image, LARGE)
+    few = Locator(CELL, PeaksAt(three), no_turn_check).locate(image, LARGE)
     assert not few.located and few.reason == (
         "unsure: BL is found where neither of its edges is seen, and without it 2 corners "
         "are too few"
+    )
+    turn = Locator(CELL, PeaksAt(list(uv))).locate(image, LARGE)  # the default: checked
+    assert "edges" not in turn.poses and turn.reason.startswith(
+        "outline not used: it holds the plate's turn to 0.2"
     )
 
 
@@ -499,3 +510,21 @@ def test_a_type_the_corners_cannot_be_is_tried_only_when_no_type_is_located(monk
     assert sorted(tried) == sorted(p.name for p in products) and not none.located
     first = tilted.locate(_blank(), products[0])
     assert none.product == first.product and none.reason == first.reason
+
+
+def test_an_outline_fit_that_does_not_hold_the_plates_turn_is_not_trusted():
+    """max_turn_sigma_deg: the largest 1-sigma rotation of the fit's covariance, about
+    any of the camera's axes, set here by hand (0.1 and 0.2 deg); None checks nothing."""
+    T_belt_object = T_belt_object_on_belt(LARGE, np.array([0.0, 0.0]), 0.3)
+    points = {"back": 40, "right": 20, "front": 40, "left": 20}
+
+    def fit(turn_deg):
+        cov = np.diag([np.radians(0.01), np.radians(turn_deg), np.radians(0.02), 0.1, 0.1, 0.1])
+        return EdgeFit(np.eye(4), points, 0.1, 0.1, cov**2)
+
+    def problem(turn_deg, limit):
+        return outline_fit_problem(fit(turn_deg), 0.2, T_belt_object, LARGE, 0.25, 0.5, 10.0, limit)
+
+    assert problem(0.1, 0.15) == "" and problem(0.2, None) == ""
+    why = "it holds the plate's turn to 0.20 deg only (1 sigma; at most 0.15)"
+    assert problem(0.2, 0.15) == why
