@@ -138,11 +138,18 @@ class MultiLocator:
         self.config = config or LocateConfig()
         self.agree_mm, self.max_rms_px, self.border_px = agree_mm, max_rms_px, border_px
         self.max_turn_sigma_deg = max_turn_sigma_deg
+        # Each camera's own pipeline leaves the turn to the joint fit (max_turn_sigma_deg
+        # here): a camera that sees the unit whole judges it first and its refusal
+        # stands, so a turn its one view holds by little would refuse units that two
+        # views place well (on the wide belt's seed 1, with the check in each camera's
+        # pipeline, two that the joint fit placed 0.4 and 3.3 mm off). A unit that only
+        # one camera sees is then placed without it, as before the check.
+        own = self.config.model_copy(update={"max_turn_sigma_deg": None})
         self.locators = {
             v.name: Locator(
                 replace(cell, guidance=v.camera, T_base_eth=v.T_base_eth, extra_guidance=()),
                 network,
-                self.config,
+                own,
             )
             for v in cell.views
         }

@@ -172,6 +172,17 @@ def test_a_unit_across_the_seam_is_located_from_both_cameras(seam_unit):
     assert not refused.located and "holds the plate's turn to" in refused.reason
     assert refused.targets == [] and refused.timing_ms["total"] > 0
     assert joint.recheck_mm is None  # every corner was found by a camera: no recheck
+    # Each camera's own pipeline leaves the turn to the joint fit: a one-camera turn
+    # limit that no fit meets refuses the unit from one image, not from both.
+    from inference.locator import Locator
+
+    tight = config.model_copy(update={"max_turn_sigma_deg": 1e-4})
+    network = multi.locators["guidance"].network
+    both = MultiLocator(WIDE, network, tight).locate(images, sample.product)
+    assert both.located and both.camera is None, both.reason
+    alone = Locator(multi.locators["guidance"].cell, network, tight)
+    one = alone.locate(images["guidance"], sample.product)
+    assert not one.located and "holds the plate's turn to" in one.reason
 
 
 def test_a_corner_no_camera_found_is_rechecked_across_the_cameras(seam_unit):
