@@ -425,6 +425,12 @@ class Locator:
         best.timing_ms["total"] = 1000 * (time.perf_counter() - t_start)
         return best
 
+    @property
+    def corners_needed(self) -> int:
+        """The fewest corners a pose is made from: PnP's 4, else min_corners (at least 2,
+        as the size check's pairs need)."""
+        return 4 if self.config.pose == "pnp" else self.config.min_corners
+
     def spacing_may_fit(self, found: Found, product: Product) -> bool:
         """False when from_corners must refuse ``product`` for these corners on the size
         check: the pose ends on the corners found less any set aside one at a time, never
@@ -434,7 +440,7 @@ class Locator:
         that cannot be told (too few corners, a ray that misses the plate's plane)."""
         cfg = self.config
         seen = np.flatnonzero(found.found)
-        least = 4 if cfg.pose == "pnp" else max(cfg.min_corners, 2)
+        least = self.corners_needed
         if len(seen) < least:
             return True
         camera = found.camera
@@ -481,8 +487,7 @@ class Locator:
         if len(seen) == 0 and not found.called_hidden.any():
             loc.reason = "no unit: no corner found"
             return
-        need = 4 if cfg.pose == "pnp" else cfg.min_corners
-        if len(seen) < need:
+        if len(seen) < self.corners_needed:
             loc.reason = f"corners not found: {', '.join(missing)}"
             return
         ideal = undistort_pixels(loc.uv_px, camera.K, camera.dist)
