@@ -56,8 +56,8 @@ recheck_mm: 3.0
 # largest 1-sigma rotation about the camera's axes, deg) is not trusted: with the two
 # edges next to a corner not found lost against the unit's own side faces (a camera
 # that sees the unit obliquely), the fit's tilt rests on two edges and three corners.
-# The joint fit's limit (inference.multiview, whose cameras' own pipelines leave the
-# turn to it); null: not checked. On issue 5's ten sets
+# Also the wide cell's (inference.multiview): every camera's own pipeline and the joint
+# fit, which takes a unit a camera refused for the turn alone; null: not checked. On issue 5's ten sets
 # it refused 1 of 873 units with four corners visible and 5 of 795 with a corner
 # hidden, and the latter's p99 fell from 2.83 to 2.41 mm (docs/turn_check/RULE.md,
 # the README).

@@ -201,6 +201,11 @@ class Location:
     #: (Locator._unconfirmed_corner); the larger where both were fitted again.
     recheck_mm: float | None = None
     seen: np.ndarray = field(default_factory=lambda: np.ones(4))
+    #: The last outline fit's largest 1-sigma turn (turn_sigma_deg, deg); None before one.
+    turn_sigma_deg: float | None = None
+    #: Refused because that fit held the plate's turn by less than max_turn_sigma_deg:
+    #: what this view shows, not the unit, is wanting (another view may hold it).
+    turn_refused: bool = False
 
     @property
     def called_hidden(self) -> np.ndarray:
@@ -242,6 +247,7 @@ class Location:
             "plate_size_mm": None if self.plate_size_mm is None else self.plate_size_mm.tolist(),
             "size_error_mm": self.size_error_mm,
             "recheck_mm": self.recheck_mm,
+            "turn_sigma_deg": self.turn_sigma_deg,
             "poses": poses,
             "targets": self.targets,
             "timing_ms": self.timing_ms,
@@ -292,6 +298,12 @@ def recheck_problem(refit: str, shift_mm: float | None, limit_mm: float, failure
     return ""
 
 
+def turn_sigma_deg(fit: EdgeFit) -> float:
+    """How well an outline fit holds the plate's turn: the largest 1-sigma rotation
+    (deg) about the camera's axes in its covariance (fit.cov_delta, rotation first)."""
+    return float(np.degrees(np.sqrt(np.max(np.diag(fit.cov_delta)[:3]))))
+
+
 def outline_fit_problem(
     fit: EdgeFit,
     corner_off_px: float,
@@ -311,7 +323,7 @@ def outline_fit_problem(
     belt (a fit on the lip or a neighbour's edge does not). working_scale: the network's
     resolution over the image's."""
     if max_turn_sigma_deg is not None:
-        turn_deg = float(np.degrees(np.sqrt(np.max(np.diag(fit.cov_delta)[:3]))))
+        turn_deg = turn_sigma_deg(fit)
         if turn_deg > max_turn_sigma_deg:
             return (
                 f"it holds the plate's turn to {turn_deg:.2f} deg only (1 sigma; at most "
@@ -509,6 +521,10 @@ class Locator:
                 outline_problem = self._fit_outline(loc, found, product, seen, ideal, sigma)
                 if outline_problem and cfg.pose == "edges":
                     loc.reason = f"the top plate's outline: {outline_problem}"
+                    # The turn is checked first: over the limit, it is the refusal.
+                    limit = cfg.max_turn_sigma_deg
+                    turn = loc.turn_sigma_deg
+                    loc.turn_refused = None not in (limit, turn) and turn > limit
                     return
                 stray = None if outline_problem else self._stray_corner(loc, found, product, seen)
                 if stray is not None:
@@ -522,6 +538,7 @@ class Locator:
                     loc.found[k] = False  # the pose again without it
                     loc.set_aside_px[CORNER_NAMES[k]] = off_px
                     loc.poses.clear()
+                    loc.turn_sigma_deg = None
                     self._pose(loc, found, product)
                     return
             six_dof = loc.poses.get("edges") or loc.poses.get("pnp")
@@ -717,7 +734,9 @@ class Locator:
     def _outline_problem(
         self, fit: EdgeFit, loc: Location, found: Found, product: Product, seen, sigma_px
     ) -> str:
-        """Why an outline fit is not to be trusted, or "" (outline_fit_problem)."""
+        """Why an outline fit is not to be trusted, or "" (outline_fit_problem); its turn
+        in loc.turn_sigma_deg."""
+        loc.turn_sigma_deg = turn_sigma_deg(fit)
         offsets = corner_offsets_px(found.camera, fit.T_eth_object, product, loc.uv_px)
         off = float(np.median(offsets[seen]))
         T_belt_object = se3.compose(se3.invert(self.T_eth_belt), fit.T_eth_object)

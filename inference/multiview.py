@@ -16,15 +16,17 @@ plate cut by the border makes a corner of its own there.
 A camera that sees every corner of the plate, clear of its border, judges the unit by
 the one-camera pipeline (inference.locator), as a cell with that camera alone would
 (of several, the one that sees the corners furthest from its border), and its refusal
-stands. Where it places the unit and another camera sees two of its corners or more,
-the joint fit places it, if it finds a pose (else the one camera's stands): a view from
-above holds the plate's tilt by little, two views from either side hold it well. The
-joint fit is also for the units no camera sees whole.
+stands, but for one: an outline fit that holds the plate's turn by too little
+(max_turn_sigma_deg) says what that view lacks, not what the unit is. Where it places
+the unit, or refuses it for the turn alone, and another camera sees two of its corners
+or more, the joint fit places it, if it finds a pose (else the one camera's result
+stands): a view from above holds the plate's tilt by little, two views from either side
+hold it well. The joint fit is also for the units no camera sees whole.
 The joint fit of the corners then starts the outline fit over every camera at once
 (inference.edges.refine_pose_views: the 6-DoF pose in the robot base against the top
 plate's outline in each image, each camera's part of it), as the one-camera pipeline
-refines its corners' pose; its checks are those of one camera, and the fit's own
-covariance must hold the plate's turn (max_turn_sigma_deg). A corner that no camera
+refines its corners' pose; its checks are those of one camera, the turn among them
+(the one setting, LocateConfig.max_turn_sigma_deg, for every fit). A corner that no camera
 found gets the one camera's recheck (inference.locator, recheck_mm): the outline fitted
 again with more of the edges next to it left out (recheck_reach; a corner only some
 camera missed keeps the first fit's cut), and no targets where the plate's corners move
@@ -48,6 +50,7 @@ from inference.locator import (
     corner_shift_mm,
     outline_fit_problem,
     recheck_problem,
+    turn_sigma_deg,
 )
 from inference.pose import (
     CornerView,
@@ -94,6 +97,9 @@ class MultiLocation:
     #: when the outline was fitted again with more of the edges next to it left out; a
     #: camera's own pipeline (camera set): its Location.recheck_mm.
     recheck_mm: float | None = None
+    #: The outline fit's largest 1-sigma turn (deg; inference.locator.turn_sigma_deg):
+    #: the joint fit's, or the camera's own (camera set); None without an outline fit.
+    turn_sigma_deg: float | None = None
     targets: list[dict] = field(default_factory=list)
     timing_ms: dict[str, float] = field(default_factory=dict)
 
@@ -109,6 +115,7 @@ class MultiLocation:
             "outline": self.outline,
             "camera": self.camera,
             "recheck_mm": self.recheck_mm,
+            "turn_sigma_deg": self.turn_sigma_deg,
             "targets": self.targets,
             "timing_ms": self.timing_ms,
         }
@@ -117,12 +124,12 @@ class MultiLocation:
 class MultiLocator:
     """The locate pipeline over every guidance camera of a cell (Cell.views): the
     network on each image (inference.locator's, the same decoding), then the joint
-    fit. config: inference.locator.LocateConfig (min_corners, corner_sigma_px);
-    agree_mm: how far one corner seen by two cameras may land apart on the plate's
-    plane; max_rms_px: the joint fit's largest reprojection rms (of the corners, also
-    after the outline fit); border_px: corners found nearer an image's border are not
-    used (full-resolution pixels); max_turn_sigma_deg: the outline fit's largest 1-sigma
-    turn about any axis (its covariance) for a pose to be trusted."""
+    fit. config: inference.locator.LocateConfig, every camera's own pipeline's and the
+    joint fit's (min_corners, corner_sigma_px, max_turn_sigma_deg, ...); agree_mm: how
+    far one corner seen by two cameras may land apart on the plate's plane; max_rms_px:
+    the joint fit's largest reprojection rms (of the corners, also after the outline
+    fit); border_px: corners found nearer an image's border are not used
+    (full-resolution pixels)."""
 
     def __init__(
         self,
@@ -132,24 +139,15 @@ class MultiLocator:
         agree_mm: float = 15.0,
         max_rms_px: float = 3.0,
         border_px: float = 24.0,
-        max_turn_sigma_deg: float = 0.15,
     ):
         self.cell = cell
         self.config = config or LocateConfig()
         self.agree_mm, self.max_rms_px, self.border_px = agree_mm, max_rms_px, border_px
-        self.max_turn_sigma_deg = max_turn_sigma_deg
-        # Each camera's own pipeline leaves the turn to the joint fit (max_turn_sigma_deg
-        # here): a camera that sees the unit whole judges it first and its refusal
-        # stands, so a turn its one view holds by little would refuse units that two
-        # views place well (on the wide belt's seed 1, with the check in each camera's
-        # pipeline, two that the joint fit placed 0.4 and 3.3 mm off). A unit that only
-        # one camera sees is then placed without it, as before the check.
-        own = self.config.model_copy(update={"max_turn_sigma_deg": None})
         self.locators = {
             v.name: Locator(
                 replace(cell, guidance=v.camera, T_base_eth=v.T_base_eth, extra_guidance=()),
                 network,
-                own,
+                self.config,
             )
             for v in cell.views
         }
@@ -158,7 +156,7 @@ class MultiLocator:
         """The result of camera ``name``'s own pipeline (inference.locator's Location)
         as the unit's: located or not, its reason, its pose in the base, its targets."""
         out.located, out.reason, out.camera = one.located, one.reason, name
-        out.recheck_mm = one.recheck_mm
+        out.recheck_mm, out.turn_sigma_deg = one.recheck_mm, one.turn_sigma_deg
         out.timing_ms.update({k: v for k, v in one.timing_ms.items() if k != "total"})
         out.timing_ms["total"] = one.timing_ms["total"]
         if not one.located:
@@ -246,8 +244,9 @@ class MultiLocator:
         off = float(np.median(_off_px(views, T_belt_object)))
         tolerance = self.config.height_tolerance_mm
         return outline_fit_problem(
-            fit, off, T_belt_object, product, scale, sigma_px, tolerance, self.max_turn_sigma_deg
-        )
+            fit, off, T_belt_object, product, scale, sigma_px, tolerance,
+            self.config.max_turn_sigma_deg,
+        )  # fmt: skip
 
     def locate(self, images: dict[str, np.ndarray], product: Product) -> MultiLocation:
         """The unit of type ``product`` in one image per camera (by name; a camera may
@@ -289,11 +288,14 @@ class MultiLocator:
             return self._joint(out, cams, product, scale, start)
         name = max(whole, key=lambda c: border_clearance_px(cams[c][0]))
         one = self.locators[name].from_corners(cams[name][0], product, start)
-        # Placed, and seen by another camera too (two corners or more): the joint fit
-        # places it, where it finds a pose. A view from above holds the plate's tilt by
-        # little; two views 700 mm apart hold it well (wide belt, seed 2: a unit one
-        # camera placed 9.4 mm and 1.2 deg off, the joint fit 0.2 mm and 0.02 deg).
-        if one.located and sum(int(ok.sum()) >= 2 for _, ok, _ in cams.values()) >= 2:
+        # Placed, or refused for the turn alone, and seen by another camera too (two
+        # corners or more): the joint fit places it, where it finds a pose. A view from
+        # above holds the plate's tilt by little; two views 700 mm apart hold it well
+        # (wide belt, seed 2: a unit one camera placed 9.4 mm and 1.2 deg off, the joint
+        # fit 0.2 mm and 0.02 deg; seed 1: two units whose camera held the turn by too
+        # little, the joint fit 0.4 and 3.3 mm off).
+        judged = one.located or one.turn_refused
+        if judged and sum(int(ok.sum()) >= 2 for _, ok, _ in cams.values()) >= 2:
             joint = self._joint(
                 MultiLocation(False, "", product.name, corners=out.corners,
                               timing_ms=dict(out.timing_ms)),
@@ -361,6 +363,7 @@ class MultiLocator:
             return out
         out.timing_ms["outline"] = 1000 * (time.perf_counter() - t0)
         out.outline = dict(fit.points)
+        out.turn_sigma_deg = turn_sigma_deg(fit)
         T_belt_fit = se3.compose(se3.invert(self.cell.T_base_belt), fit.T_eth_object)
         out.reprojection_error_px = _rms(views, T_belt_fit)
         if problem := self._outline_problem(fit, views, T_belt_fit, product, sigma_px, scale):

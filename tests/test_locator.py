@@ -17,6 +17,7 @@ from inference.locator import (
     image_camera,
     outline_fit_problem,
     quad_problem,
+    turn_sigma_deg,
 )
 from inference.overlay import CORNER_BGR, draw_location
 from mixline import se3
@@ -528,3 +529,35 @@ def test_an_outline_fit_that_does_not_hold_the_plates_turn_is_not_trusted():
     assert problem(0.1, 0.15) == "" and problem(0.2, None) == ""
     why = "it holds the plate's turn to 0.20 deg only (1 sigma; at most 0.15)"
     assert problem(0.2, 0.15) == why
+    assert turn_sigma_deg(fit(0.2)) == pytest.approx(0.2, rel=1e-12)
+    assert turn_sigma_deg(fit(0.005)) == pytest.approx(0.02, rel=1e-12)  # the largest axis
+
+
+def test_a_refusal_for_the_turn_says_so():
+    """Location.turn_sigma_deg is the outline fit's turn (turn_sigma_deg). With pose
+    "edges" and a limit under it the unit is refused for the turn (turn_refused: the
+    wide cell leaves such a unit to its joint fit); refused for anything else, or with
+    "auto", which falls back on the plane pose, it is not."""
+    T = _unit(xy=(20.0, -20.0), yaw_deg=28.0)
+    image = render_plate(LARGE, T, WORK.K, WORK.dist, (WORK.width_px, WORK.height_px))
+    image = (image * 255).round().astype(np.uint8)
+    edges = LocateConfig(pose="edges")
+    loc = Locator(CELL, PeaksAt(_seen(T)), edges).locate(image, LARGE)
+    assert loc.located and not loc.turn_refused and 0 < loc.turn_sigma_deg < 0.15
+    assert loc.to_json()["turn_sigma_deg"] == loc.turn_sigma_deg
+    limit = 0.9 * loc.turn_sigma_deg
+    tight = LocateConfig(pose="edges", max_turn_sigma_deg=limit)
+    refused = Locator(CELL, PeaksAt(_seen(T)), tight).locate(image, LARGE)
+    assert not refused.located and refused.turn_refused and refused.targets == []
+    assert refused.turn_sigma_deg == loc.turn_sigma_deg
+    assert refused.reason.startswith("the top plate's outline: it holds the plate's turn")
+    auto = LocateConfig(pose="auto", max_turn_sigma_deg=limit)
+    fallback = Locator(CELL, PeaksAt(_seen(T)), auto).locate(image, LARGE)
+    assert fallback.located and fallback.pose_method == "plane" and not fallback.turn_refused
+    assert fallback.reason.startswith("outline not used: it holds the plate's turn")
+    other = LocateConfig(pose="edges", max_turn_sigma_deg=limit, height_tolerance_mm=1e-9)
+    wrong = Locator(CELL, PeaksAt(_seen(T)), other).locate(image, LARGE)
+    assert not wrong.located and wrong.turn_refused  # the turn is checked first
+    over = LocateConfig(pose="edges", height_tolerance_mm=1e-9)
+    high = Locator(CELL, PeaksAt(_seen(T)), over).locate(image, LARGE)
+    assert not high.located and not high.turn_refused and "above the belt" in high.reason

@@ -167,22 +167,55 @@ def test_a_unit_across_the_seam_is_located_from_both_cameras(seam_unit):
     with pytest.raises(ValueError, match="no guidance camera"):
         multi.locate({"guidance_7": images["guidance"]}, sample.product)
     # A fit less sure of the plate's turn than asked is not trusted: no targets.
-    strict = MultiLocator(WIDE, multi.locators["guidance"].network, config, max_turn_sigma_deg=1e-4)
-    refused = strict.locate(hidden, sample.product)
+    tight = config.model_copy(update={"max_turn_sigma_deg": 1e-4})
+    refused = MultiLocator(WIDE, multi.locators["guidance"].network, tight).locate(
+        hidden, sample.product
+    )
     assert not refused.located and "holds the plate's turn to" in refused.reason
     assert refused.targets == [] and refused.timing_ms["total"] > 0
     assert joint.recheck_mm is None  # every corner was found by a camera: no recheck
-    # Each camera's own pipeline leaves the turn to the joint fit: a one-camera turn
-    # limit that no fit meets refuses the unit from one image, not from both.
-    from inference.locator import Locator
 
-    tight = config.model_copy(update={"max_turn_sigma_deg": 1e-4})
-    network = multi.locators["guidance"].network
-    both = MultiLocator(WIDE, network, tight).locate(images, sample.product)
+
+def test_a_turn_one_camera_holds_by_too_little_is_left_to_both(seam_unit):
+    """max_turn_sigma_deg is one setting for every fit. Set between what the joint fit
+    holds the plate's turn to and what the camera that judges the unit alone holds it
+    to: that camera refuses the unit for the turn, and the joint fit over both cameras
+    places it (no other refusal of a camera that sees the unit whole is overruled). With
+    that camera's image alone the refusal stands."""
+    from inference.locator import Locator
+    from inference.multiview import MultiLocator
+
+    sample, _, images, multi = seam_unit
+    both = multi.locate(images, sample.product)
     assert both.located and both.camera is None, both.reason
-    alone = Locator(multi.locators["guidance"].cell, network, tight)
-    one = alone.locate(images["guidance"], sample.product)
-    assert not one.located and "holds the plate's turn to" in one.reason
+    # The camera that judges it (of two that see it whole, the one clearer of its border).
+    judge = max(images, key=lambda n: _clearance(multi, n, images[n]))
+    one = multi.locators[judge].locate(images[judge], sample.product)
+    assert one.located and one.turn_sigma_deg > both.turn_sigma_deg  # 0.032 and 0.027 deg
+    assert one.to_json()["turn_sigma_deg"] == one.turn_sigma_deg
+    limit = float(np.sqrt(one.turn_sigma_deg * both.turn_sigma_deg))
+    config = multi.config.model_copy(update={"max_turn_sigma_deg": limit})
+    alone = Locator(multi.locators[judge].cell, multi.locators[judge].network, config)
+    refused = alone.locate(images[judge], sample.product)
+    assert not refused.located and refused.turn_refused
+    assert "holds the plate's turn to" in refused.reason and refused.targets == []
+    wide = MultiLocator(WIDE, multi.locators[judge].network, config)
+    placed = wide.locate(images, sample.product)
+    assert placed.located and placed.camera is None, placed.reason
+    np.testing.assert_allclose(placed.T_base_object, both.T_base_object, atol=1e-9)
+    assert placed.to_json()["turn_sigma_deg"] == placed.turn_sigma_deg <= limit
+    stands = wide.locate({judge: images[judge]}, sample.product)
+    assert not stands.located and stands.camera == judge and stands.reason == refused.reason
+    # Refused for anything else, a whole-view camera's refusal stands: the type's size.
+    strict = multi.config.model_copy(update={"size_tolerance_mm": 1e-3})
+    wrong = MultiLocator(WIDE, multi.locators[judge].network, strict).locate(images, sample.product)
+    assert not wrong.located and wrong.camera == judge and "another type" in wrong.reason
+
+
+def _clearance(multi, name, image) -> float:
+    from inference.multiview import border_clearance_px
+
+    return border_clearance_px(multi.locators[name].corners(image))
 
 
 def test_a_corner_no_camera_found_is_rechecked_across_the_cameras(seam_unit):
