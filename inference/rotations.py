@@ -12,7 +12,7 @@ cell: turning the outputs back is exact. Merged per cell:
   finds it above the threshold: with the reference network, four views miss 0.11 % of
   the visible corners of a held-out set (500 images, seed 43) against 0.38 % with one,
   and find a corner in 1 of 300 images without a unit (seed 44) against none (the
-  README, issue 4, "Four views").
+  README, issue 4, and docs/corner_network_history.md, "Four views").
 - ``offsets``: the mean of the views' vectors, each turned back into the image's frame.
 - ``visibility``: the mean of the views'.
 
