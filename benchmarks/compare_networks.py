@@ -1,7 +1,8 @@
 """The paper's network beside ours after equal training (a benchmark: prints, never asserts).
 
     .venv/bin/python benchmarks/compare_networks.py [--samples 5000] [--out runs/compare]
-        [--reference models/reference] [--json OUT] [--png OUT]
+        [--train-images N] [--reference models/reference/experiments/base40]
+        [--json OUT] [--png OUT]
 
 Equal training, two ways:
 - equal samples: both networks are trained here by train/train.py on configs/train.yaml
@@ -13,8 +14,13 @@ Equal training, two ways:
   validation images. The runs resume (rerun the same command after an interruption).
 - equal CPU time: the training cost per sample of each network is measured here (batch
   8, forward and backward), so the paper network's budget in CPU seconds is known; the
-  reference run's own metrics (``--reference``/metrics.csv) give the fast network's
-  accuracy after the same CPU time.
+  reference run's own metrics (``--reference``/metrics.csv: by default the first
+  reference, trained from scratch on this recipe) give the fast network's accuracy after
+  the same CPU time.
+
+``--train-images N`` trains both on the first N images of the recipe's training set
+(rendered into data/compare_train on first use, seed 1 as data/train) instead of all
+of it, for runs shorter than one pass over it.
 
 Speed: each network's forward pass in eager PyTorch at the working resolution (656 x
 496, padded), one image at a time, median over ``--frames``, after warm-up, measured in
@@ -49,10 +55,19 @@ SIGMA_CELLS = {"fast": 1.0, "paper": 4.0}
 POSITIVES = {"fast": "around", "paper": "nearest"}
 
 
-def train_both(samples: int, out: Path, per_epoch: int, val_images: int) -> dict:
+def train_both(
+    samples: int, out: Path, per_epoch: int, val_images: int, train_images: int | None = None
+) -> dict:
     runs = {}
     for name in ("fast", "paper"):
+        data = []
+        if train_images:
+            data = [
+                "data.train=[{path: data/compare_train, weight: 1.0, "
+                f"synth: {{n: {train_images}, seed: 1}}}}]"
+            ]
         overrides = [
+            *data,
             f"model.name={name}",
             f"target.sigma_cells={SIGMA_CELLS[name]}",
             f"target.positives={POSITIVES[name]}",
@@ -129,27 +144,51 @@ def reference_at(metrics_csv: Path, per_sample_s: float, seconds: float) -> dict
     return best
 
 
+def reference_curve(metrics_csv: Path, per_sample_s: float, seconds: float) -> list:
+    """The reference run's validation PCKm(0.01) per epoch, as (training CPU seconds at
+    ``per_sample_s``, value), up to ``seconds``."""
+    import yaml
+
+    config = metrics_csv.parent / "config.yaml"
+    per_epoch = 5000
+    if config.exists():
+        per_epoch = yaml.safe_load(config.read_text())["data"]["epoch_samples"] or per_epoch
+    with open(metrics_csv) as f:
+        rows = list(csv.DictReader(f))
+    pts = [(int(r["epoch"]) * per_epoch * per_sample_s, float(r["pckm_0.01"])) for r in rows]
+    return [(0.0, 0.0)] + [p for p in pts if p[0] <= seconds]
+
+
 def plot(curves: dict, path: Path) -> None:
-    """Validation PCKm(0.01) against training samples, one line per network."""
-    W, H, M = 560, 340, 55
-    colours = {"fast": (200, 80, 30), "paper": (30, 120, 230)}
+    """Validation PCKm(0.01) (at the 0.8 threshold) against training CPU time on this
+    machine, one line per run: the two networks trained here, and the reference run."""
+    W, H, M = 600, 360, 55
+    colours = [(200, 80, 30), (30, 120, 230), (60, 160, 60)]  # BGR
     img = np.full((H, W, 3), 255, np.uint8)
-    xmax = max(max(s for s, _ in c) for c in curves.values() if c) or 1
-    cv2.rectangle(img, (M, 30), (W - 15, H - M), (0, 0, 0), 1)
+    xmax = max(max(s for s, _ in c) for c in curves.values() if c) or 1.0
+    x0, x1, y0, y1 = M, W - 15, H - M, 40
+    cv2.rectangle(img, (x0, y1), (x1, y0), (0, 0, 0), 1)
     for f in np.linspace(0, 1, 6):
-        y = int(H - M - (H - M - 30) * f)
-        cv2.line(img, (M, y), (W - 15, y), (225, 225, 225), 1)
-        cv2.putText(img, f"{f:.1f}", (12, y + 4), 0, 0.4, (0, 0, 0), 1, cv2.LINE_AA)
-    title = "val PCKm(0.01) vs training samples (equal recipe)"
-    cv2.putText(img, title, (M, 20), 0, 0.5, (0, 0, 0), 1, cv2.LINE_AA)
-    cv2.putText(img, f"{xmax}", (W - 60, H - M + 18), 0, 0.4, (0, 0, 0), 1, cv2.LINE_AA)
+        y = int(y0 - (y0 - y1) * f)
+        cv2.line(img, (x0, y), (x1, y), (225, 225, 225), 1)
+        cv2.putText(img, f"{f:.1f}", (18, y + 4), 0, 0.4, (0, 0, 0), 1, cv2.LINE_AA)
+    for f in np.linspace(0, 1, 5):
+        x = int(x0 + (x1 - x0) * f)
+        label = f"{xmax * f / 3600:.2f}"
+        cv2.putText(img, label, (x - 14, y0 + 16), 0, 0.4, (0, 0, 0), 1, cv2.LINE_AA)
+    title = "val PCKm(0.01) against training CPU hours (equal recipe)"
+    cv2.putText(img, title, (M, 22), 0, 0.5, (0, 0, 0), 1, cv2.LINE_AA)
+    cv2.putText(img, "CPU hours", (W // 2 - 30, H - 12), 0, 0.4, (0, 0, 0), 1, cv2.LINE_AA)
     for i, (name, pts) in enumerate(curves.items()):
-        px = [(int(M + (W - 15 - M) * s / xmax), int(H - M - (H - M - 30) * v)) for s, v in pts]
+        colour = colours[i % len(colours)]
+        px = [(int(x0 + (x1 - x0) * s / xmax), int(y0 - (y0 - y1) * v)) for s, v in pts]
         for p, q in itertools.pairwise(px):
-            cv2.line(img, p, q, colours[name], 2, cv2.LINE_AA)
+            cv2.line(img, p, q, colour, 2, cv2.LINE_AA)
         for p in px:
-            cv2.circle(img, p, 3, colours[name], -1)
-        cv2.putText(img, name, (M + 10, 50 + 18 * i), 0, 0.45, colours[name], 1, cv2.LINE_AA)
+            cv2.circle(img, p, 3, colour, -1)
+        # The legend in the middle band, between a trained network's level and 0.
+        at = (x0 + (x1 - x0) // 3, y0 - (y0 - y1) // 2 + 18 * i)
+        cv2.putText(img, name, at, 0, 0.45, colour, 1, cv2.LINE_AA)
     cv2.imwrite(str(path), img)
 
 
@@ -159,14 +198,17 @@ def main() -> None:
     parser.add_argument("--per-epoch", type=int, default=1000, help="samples between evaluations")
     parser.add_argument("--val-images", type=int, default=100)
     parser.add_argument("--out", type=Path, default=Path("runs/compare"))
-    parser.add_argument("--reference", type=Path, default=Path("models/reference"))
+    parser.add_argument("--train-images", type=int, help="train on the first N images only")
+    parser.add_argument(
+        "--reference", type=Path, default=Path("models/reference/experiments/base40")
+    )
     parser.add_argument("--frames", type=int, default=20)
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--json", type=Path)
     parser.add_argument("--png", type=Path)
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
-    cfgs = train_both(args.samples, args.out, args.per_epoch, args.val_images)
+    cfgs = train_both(args.samples, args.out, args.per_epoch, args.val_images, args.train_images)
     val = prepare_data(cfgs["fast"].data.val)
     report = {"samples": args.samples, "val_images": args.val_images, "networks": {}}
     curves = {}
@@ -175,8 +217,8 @@ def main() -> None:
         r = evaluate(runner, val, limit=args.val_images)
         cost = train_seconds_per_sample(name)
         with open(args.out / name / "metrics.csv") as f:
-            curves[name] = [
-                (int(row["epoch"]) * args.per_epoch, float(row["pckm_0.01"] or 0))
+            curves[f"{name}, trained here"] = [(0.0, 0.0)] + [
+                (int(row["epoch"]) * args.per_epoch * cost, float(row["pckm_0.01"] or 0))
                 for row in csv.DictReader(f)
             ]
         report["networks"][name] = {
@@ -197,6 +239,9 @@ def main() -> None:
             "cpu_seconds": budget_s,
             **reference_at(ref_csv, fast["train_s_per_sample"], budget_s),
         }
+        curves[f"fast, {args.reference.name} (its epochs)"] = reference_curve(
+            ref_csv, fast["train_s_per_sample"], 1.5 * budget_s
+        )
     report["forward_speedup"] = paper["forward_ms"] / fast["forward_ms"]
     report["training_speedup"] = paper["train_s_per_sample"] / fast["train_s_per_sample"]
     print(f"after {args.samples} samples each, {args.val_images} validation images:")
