@@ -122,21 +122,27 @@ def forward_ms(model: torch.nn.Module, frames: int) -> float:
     return 1000 * float(np.median(times))
 
 
-def reference_at(metrics_csv: Path, per_sample_s: float, seconds: float) -> dict:
-    """The reference run's last validation row within ``seconds`` of training CPU time
-    (its samples times the measured cost per sample)."""
+def reference_rows(metrics_csv: Path) -> tuple[list[dict], int]:
+    """The reference run's metrics.csv rows and its samples per epoch (its config.yaml's
+    data.epoch_samples; 5,000, the recipe's, where it has none)."""
     with open(metrics_csv) as f:
         rows = list(csv.DictReader(f))
-    samples_per_epoch = None
+    per_epoch = None
     config = metrics_csv.parent / "config.yaml"
     if config.exists():
         import yaml
 
-        samples_per_epoch = yaml.safe_load(config.read_text())["data"]["epoch_samples"]
-    samples_per_epoch = samples_per_epoch or 5000
+        per_epoch = yaml.safe_load(config.read_text())["data"]["epoch_samples"]
+    return rows, per_epoch or 5000
+
+
+def reference_at(metrics_csv: Path, per_sample_s: float, seconds: float) -> dict:
+    """The reference run's last validation row within ``seconds`` of training CPU time
+    (its samples times the measured cost per sample)."""
+    rows, per_epoch = reference_rows(metrics_csv)
     best = {}
     for r in rows:
-        samples = int(r["epoch"]) * samples_per_epoch
+        samples = int(r["epoch"]) * per_epoch
         if samples * per_sample_s <= seconds:
             best = {"epoch": int(r["epoch"]), "samples": samples} | {
                 k: float(r[k]) for k in ("pckm_0.01", "ap_0.01", "ap_0.02", "miss_rate")
@@ -147,14 +153,7 @@ def reference_at(metrics_csv: Path, per_sample_s: float, seconds: float) -> dict
 def reference_curve(metrics_csv: Path, per_sample_s: float, seconds: float) -> list:
     """The reference run's validation PCKm(0.01) per epoch, as (training CPU seconds at
     ``per_sample_s``, value), up to ``seconds``."""
-    import yaml
-
-    config = metrics_csv.parent / "config.yaml"
-    per_epoch = 5000
-    if config.exists():
-        per_epoch = yaml.safe_load(config.read_text())["data"]["epoch_samples"] or per_epoch
-    with open(metrics_csv) as f:
-        rows = list(csv.DictReader(f))
+    rows, per_epoch = reference_rows(metrics_csv)
     pts = [(int(r["epoch"]) * per_epoch * per_sample_s, float(r["pckm_0.01"])) for r in rows]
     return [(0.0, 0.0)] + [p for p in pts if p[0] <= seconds]
 
