@@ -6,7 +6,7 @@ from pathlib import Path
 
 import torch
 
-from models.corner_net import CornerNet, build_model, has_visibility_head
+from models.corner_net import CornerNet, build_model, has_visibility_head, model_shape
 
 
 class CheckpointError(ValueError):
@@ -25,13 +25,10 @@ def load_checkpoint(path: Path | str) -> tuple[CornerNet, dict]:
         raise CheckpointError(f"{path} is not a checkpoint ({type(exc).__name__})") from None
     try:
         config = ckpt["config"]
-        name, width = config["model"]["name"], config["model"]["width"]
-        stacks = config["model"].get("stacks", 1)  # checkpoints from before stacks: one
+        shape = model_shape(config["model"])
         # A visibility head is fitted after training (train/visibility.py): its weights
         # say whether the network has one.
-        model = build_model(
-            name, width=width, stacks=stacks, visibility=has_visibility_head(ckpt["model"])
-        )
+        model = build_model(**shape, visibility=has_visibility_head(ckpt["model"]))
     except (KeyError, TypeError, ValueError, AttributeError) as exc:
         first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
         raise CheckpointError(f"{path} is not a corner-network checkpoint ({first})") from None
@@ -39,7 +36,8 @@ def load_checkpoint(path: Path | str) -> tuple[CornerNet, dict]:
         model.load_state_dict(ckpt["model"])
     except (KeyError, RuntimeError):
         raise CheckpointError(
-            f"{path}: its weights do not fit the {name!r} network of width {width} "
-            f"with {stacks} stack(s)"
+            f"{path}: its weights do not fit the {shape['name']!r} network of width "
+            f"{shape['width']} with {shape['stacks']} stack(s)"
+            + (" and the bottleneck's attention" if shape["context"] else "")
         ) from None
     return model.eval(), config

@@ -34,7 +34,7 @@ import torch
 import torch.nn.functional as F  # noqa: N812 (the usual name)
 from torch import nn
 
-from models.blocks import ConvNormReLU, FeatureModule
+from models.blocks import ConvNormReLU, FeatureModule, group_norm
 
 MULTIPLE = 16
 
@@ -46,13 +46,75 @@ def pad_to(image: torch.Tensor, multiple: int = MULTIPLE) -> torch.Tensor:
     return F.pad(image, (0, (-w) % multiple, 0, (-h) % multiple))
 
 
+def cell_positions(h: int, w: int, periods: tuple[float, ...], like: torch.Tensor) -> torch.Tensor:
+    """Sines and cosines of each cell's column and row: (1, 4 * len(periods), h, w).
+
+    periods: in cells. The code depends on a cell's place counted from the image's top
+    left, not on the image's size, so that a step of n cells reads the same everywhere
+    and in every image size (a padded or turned view included)."""
+    col = torch.arange(w, dtype=like.dtype, device=like.device)
+    row = torch.arange(h, dtype=like.dtype, device=like.device)
+    waves = []
+    for period in periods:
+        k = 2 * torch.pi / period
+        waves += [
+            torch.sin(k * col).expand(h, w),
+            torch.cos(k * col).expand(h, w),
+            torch.sin(k * row)[:, None].expand(h, w),
+            torch.cos(k * row)[:, None].expand(h, w),
+        ]
+    return torch.stack(waves)[None]
+
+
+class GatedAttention(nn.Module):
+    """Self-attention over every cell of a map: x + GAIN * gate * attention(x).
+
+    Each cell reads every other directly (scaled dot-product attention, ``heads``
+    heads), its queries and keys told the cells' places (``cell_positions``, learnt
+    into the channels by a 1x1 convolution). The network's convolutions reach as far,
+    but a few cells at a time; this lets a corner whose own edge is lost (a plate over
+    a rail of its own grey) be placed from the plate's far side. Tried for that (ft19,
+    models/reference/experiments/ft19), it did not help. The gate (one per channel)
+    starts at 0, so a network given this block computes exactly what it computed
+    before (as ``GatedStack``)."""
+
+    GAIN = 30.0
+    PERIODS = (4.0, 8.0, 16.0, 32.0)
+
+    def __init__(self, channels: int, heads: int = 4) -> None:
+        super().__init__()
+        if channels % heads:
+            raise ValueError(f"channels ({channels}) must split into {heads} heads")
+        self.heads = heads
+        self.norm = group_norm(channels)
+        self.position = nn.Conv2d(4 * len(self.PERIODS), channels, 1)
+        self.qkv = nn.Conv2d(channels, 3 * channels, 1)
+        self.out = nn.Conv2d(channels, channels, 1)
+        self.gate = nn.Parameter(torch.zeros(1, channels, 1, 1))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        b, c, h, w = x.shape
+        where = self.position(cell_positions(h, w, self.PERIODS, x))
+        q, k, v = (
+            self.qkv(self.norm(x) + where)
+            .reshape(b, 3, self.heads, c // self.heads, h * w)
+            .unbind(1)
+        )
+        weights = torch.softmax(q.transpose(-1, -2) @ k / (c // self.heads) ** 0.5, dim=-1)
+        read = (v @ weights.transpose(-1, -2)).reshape(b, c, h, w)
+        return x + self.GAIN * self.gate * self.out(read)
+
+
 class Hourglass(nn.Module):
     """Encoder-decoder with same-scale skips: len(channels) - 1 poolings.
 
     channels: per level, finest first. dilations: of the bottleneck's feature modules.
+    context: a GatedAttention block after them (the bottleneck's cells read each other).
     """
 
-    def __init__(self, channels: list[int], dilations: tuple[int, ...] = (1,)) -> None:
+    def __init__(
+        self, channels: list[int], dilations: tuple[int, ...] = (1,), context: bool = False
+    ) -> None:
         super().__init__()
         self.down = nn.ModuleList(
             FeatureModule(channels[i], channels[i + 1]) for i in range(len(channels) - 1)
@@ -61,6 +123,7 @@ class Hourglass(nn.Module):
         self.bottleneck = nn.Sequential(
             *(FeatureModule(channels[-1], channels[-1], dilation=d) for d in dilations)
         )
+        self.context = GatedAttention(channels[-1]) if context else None
         self.up = nn.ModuleList(
             FeatureModule(channels[i + 1], channels[i]) for i in range(len(channels) - 1)
         )
@@ -71,6 +134,8 @@ class Hourglass(nn.Module):
             skips.append(skip(x))
             x = F.max_pool2d(down(x), 2)
         x = self.bottleneck(x)
+        if self.context is not None:
+            x = self.context(x)
         for up, s in zip(reversed(self.up), reversed(skips), strict=True):
             x = F.interpolate(up(x), size=s.shape[-2:], mode="nearest") + s
         return x
@@ -113,13 +178,14 @@ class CornerNet(nn.Module):
         n_corners: int = 4,
         visibility: bool = False,
         stacks: int = 1,
+        context: bool = False,
     ) -> None:
         super().__init__()
         if stacks < 1:
             raise ValueError(f"stacks must be at least 1, got {stacks}")
         self.stride = stride
         self.stem = stem
-        self.hourglass = Hourglass(channels, dilations)
+        self.hourglass = Hourglass(channels, dilations, context=context)
         self.stacks = nn.ModuleList(GatedStack(channels, dilations) for _ in range(stacks - 1))
         self.head = ConvNormReLU(channels[0], head_channels, k=3)
         self.heatmap = nn.Conv2d(head_channels, n_corners, 1)
@@ -156,7 +222,9 @@ class CornerNet(nn.Module):
         return self.forward_head(self.forward_features(image))
 
 
-def paper_net(width: int = 16, visibility: bool = False, stacks: int = 1) -> CornerNet:
+def paper_net(
+    width: int = 16, visibility: bool = False, stacks: int = 1, context: bool = False
+) -> CornerNet:
     """The published network at input resolution (three poolings).
 
     One liberty: the head's 3x3 convolution is followed by GroupNorm before its ReLU,
@@ -170,10 +238,13 @@ def paper_net(width: int = 16, visibility: bool = False, stacks: int = 1) -> Cor
         head_channels=c,
         visibility=visibility,
         stacks=stacks,
+        context=context,
     )
 
 
-def fast_net(width: int = 16, visibility: bool = False, stacks: int = 1) -> CornerNet:
+def fast_net(
+    width: int = 16, visibility: bool = False, stacks: int = 1, context: bool = False
+) -> CornerNet:
     """Our stride-4 variant with offsets (three poolings, channels c, 2c, 4c, 8c,
     dilated bottleneck).
 
@@ -193,6 +264,7 @@ def fast_net(width: int = 16, visibility: bool = False, stacks: int = 1) -> Corn
         offsets=True,
         visibility=visibility,
         stacks=stacks,
+        context=context,
     )
 
 
@@ -215,3 +287,20 @@ def build_model(name: str, **kwargs) -> CornerNet:
     if name not in MODELS:
         raise ValueError(f"unknown model {name!r}; known: {sorted(MODELS)}")
     return MODELS[name](**kwargs)
+
+
+def model_shape(model_config: dict) -> dict:
+    """build_model's arguments from a run's ``model`` config section (a checkpoint's):
+    name, width, stacks and context, the last two at their defaults for checkpoints
+    written before them. KeyError without a name or width."""
+    return {
+        "name": model_config["name"],
+        "width": model_config["width"],
+        "stacks": model_config.get("stacks", 1),
+        "context": model_config.get("context", False),
+    }
+
+
+def shape_of(model: CornerNet) -> dict:
+    """What build_model needs besides the name and width to build ``model`` again."""
+    return {"stacks": 1 + len(model.stacks), "context": model.hourglass.context is not None}

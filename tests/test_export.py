@@ -22,12 +22,16 @@ def _checkpoint(path, name="fast", width=8, seed=0):
     return model.eval()
 
 
-@pytest.mark.parametrize("name, stacks", [("fast", 1), ("paper", 1), ("fast", 2)])
-def test_onnx_runs_like_pytorch_at_any_batch_and_size(tmp_path, name, stacks):
+@pytest.mark.parametrize(
+    "name, stacks, context",
+    [("fast", 1, False), ("paper", 1, False), ("fast", 2, False), ("fast", 1, True)],
+)
+def test_onnx_runs_like_pytorch_at_any_batch_and_size(tmp_path, name, stacks, context):
     torch.manual_seed(1)
-    model = (fast_net(8, stacks=stacks) if name == "fast" else paper_net(4)).eval()
-    for stack in model.stacks:  # an open gate, so that the stack shows in the outputs
-        torch.nn.init.constant_(stack.gate, 0.02)
+    model = (fast_net(8, stacks=stacks, context=context) if name == "fast" else paper_net(4)).eval()
+    gated = [*model.stacks, *([model.hourglass.context] if context else [])]
+    for block in gated:  # an open gate, so that the block shows in the outputs
+        torch.nn.init.constant_(block.gate, 0.02)
     path = export_onnx(model, tmp_path / "m.onnx", (64, 96), name)
     net = OnnxNetwork(path, threads=1)
     assert net.stride == model.stride and net.name == name

@@ -210,6 +210,33 @@ def test_a_run_with_a_stack_more_starts_from_the_network_it_grows(tiny, tmp_path
         train(_cfg(tiny, tmp_path / "shrunk", epochs=1), init=grown / "last.pt")
 
 
+def test_a_run_with_attention_starts_from_the_network_without_it(tiny, tmp_path, capsys):
+    from models.checkpoint import load_checkpoint
+
+    first = tmp_path / "first"
+    train(_cfg(tiny, first, epochs=1))
+    seeing = {"name": "fast", "width": 8, "context": True}
+    grown = tmp_path / "grown"
+    capsys.readouterr()
+    train(_cfg(tiny, grown, model=seeing, epochs=1, lr=1e-9), init=first / "last.pt")
+    assert "the one added starts closed" in capsys.readouterr().out
+    # lr ~0: the grown run's loss before training is the first run's after it.
+    assert float(_rows(grown)[0]["val_loss"]) == pytest.approx(
+        float(_rows(first)[0]["val_loss"]), rel=1e-4
+    )
+    model, config = load_checkpoint(grown / "last.pt")
+    assert model.hourglass.context is not None and config["model"]["context"] is True
+    # Back to a network without it: refused, both named.
+    with pytest.raises(TrainError, match=r"holds model.*'context': True"):
+        train(_cfg(tiny, tmp_path / "shrunk", epochs=1), init=grown / "last.pt")
+    # Widened and given attention at once: refused (widening does not know the block).
+    with pytest.raises(TrainError, match="cannot be widened with the bottleneck's attention"):
+        train(
+            _cfg(tiny, tmp_path / "w", model={"name": "fast", "width": 16, "context": True}),
+            init=first / "last.pt",
+        )
+
+
 def test_a_run_twice_as_wide_starts_from_the_network_it_widens(tiny, tmp_path, capsys):
     first = tmp_path / "first"
     train(_cfg(tiny, first, epochs=1))

@@ -126,6 +126,9 @@ def test_the_head_gives_the_fitted_rule_with_its_operating_point_at_seen():
     # A network of two stacks keeps both.
     two = fast_net(8, stacks=2).eval()
     assert len(with_head(two, "fast", 8, W, b, threshold=0.7).stacks) == 1
+    # And one with attention at the bottleneck keeps it.
+    seeing = fast_net(8, context=True).eval()
+    assert with_head(seeing, "fast", 8, W, b, threshold=0.7).hourglass.context is not None
 
 
 def test_the_command_line_turns_faults_into_one_line(tmp_path, capsys):

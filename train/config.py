@@ -60,6 +60,9 @@ class ModelConfig(Strict):
     #: Hourglasses one after another (models.corner_net.GatedStack); a fine-tune may
     #: start from a network with fewer (``--init``): the added ones start as identity.
     stacks: Annotated[int, Field(ge=1, le=4)] = 1
+    #: A self-attention block at the bottleneck (models.corner_net.GatedAttention); a
+    #: fine-tune may start from a network without it (``--init``): it starts as identity.
+    context: bool = False
 
 
 class TargetConfig(Strict):

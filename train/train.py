@@ -111,7 +111,9 @@ def load_init_weights(model: torch.nn.Module, path: Path, cfg: TrainConfig) -> N
 
     A checkpoint with fewer stacks fills the first ones and the heads; the stacks it
     lacks keep their closed gates (models.corner_net.GatedStack), so the run starts
-    from the network it holds. One of half the config's width is widened
+    from the network it holds. So does one without the bottleneck's attention block
+    where the config asks for it (models.corner_net.GatedAttention); one with it, where
+    the config does not, is refused. One of half the config's width is widened
     (models.widen; widths 8, 16, 32 and 64 map): the run starts from the network it
     holds, twice as wide. A visibility head (models.corner_net) is left behind: it
     reads the features of the network it was fitted on, which training changes; fit it
@@ -121,14 +123,21 @@ def load_init_weights(model: torch.nn.Module, path: Path, cfg: TrainConfig) -> N
     want = cfg.model.model_dump()
     saved_stacks = saved.get("stacks", 1)  # checkpoints from before stacks hold one
     saved_width = saved.get("width", want["width"])
+    saved_context = saved.get("context", False)  # checkpoints from before it: none
     if saved and (
         saved.get("name") != want["name"]
         or want["width"] not in (saved_width, 2 * saved_width)
         or saved_stacks > want["stacks"]
+        or saved_context > want["context"]
     ):
         raise TrainError(f"--init: {path} holds model {saved}, the config asks for {want}")
     target = model
     if saved_width != want["width"]:
+        if want["context"]:
+            raise TrainError(
+                f"--init: {path} cannot be widened with the bottleneck's attention "
+                "(model.context): widen it first, then add it"
+            )
         with torch.random.fork_rng():  # the run draws what a same-width --init draws
             target = build_model(want["name"], width=saved_width, stacks=want["stacks"])
     try:
@@ -143,15 +152,24 @@ def load_init_weights(model: torch.nn.Module, path: Path, cfg: TrainConfig) -> N
     except (KeyError, TypeError, RuntimeError, AttributeError) as exc:
         raise TrainError(f"--init: {path} holds no weights for model {want} ({exc})") from None
     added = tuple(f"stacks.{i}." for i in range(saved_stacks - 1, want["stacks"] - 1))
+    if want["context"] and not saved_context:
+        added += ("hourglass.context.",)
     if unexpected or any(not k.startswith(added) for k in missing):
         lacking = [k for k in missing if not k.startswith(added)]
         raise TrainError(
             f"--init: {path} holds no weights for model {want} "
             f"(missing {lacking[:3]}, unexpected {unexpected[:3]})"
         )
-    if added:
+    stacks_added = want["stacks"] - saved_stacks
+    if stacks_added:
         print(
-            f"--init: {path} holds {saved_stacks} stack(s); the {len(added)} added start "
+            f"--init: {path} holds {saved_stacks} stack(s); the {stacks_added} added start "
+            "closed (the network computes what it held)",
+            flush=True,
+        )
+    if want["context"] and not saved_context:
+        print(
+            f"--init: {path} has no attention at the bottleneck; the one added starts "
             "closed (the network computes what it held)",
             flush=True,
         )
@@ -271,7 +289,7 @@ def train(
         concat, batch_size=cfg.optim.batch, sampler=sampler, collate_fn=collate, num_workers=0
     )
 
-    model = build_model(cfg.model.name, width=cfg.model.width, stacks=cfg.model.stacks)
+    model = build_model(**cfg.model.model_dump())
     loss_fn = CornerLoss(
         cfg.target.sigma_cells,
         cfg.target.offset_weight,

@@ -45,7 +45,7 @@ from mixline.cell import Cell
 from mixline.config import ConfigError, load_catalogue
 from mixline.progress import Progress
 from models.checkpoint import CheckpointError, load_checkpoint
-from models.corner_net import CornerNet, build_model, without_visibility_head
+from models.corner_net import CornerNet, build_model, shape_of, without_visibility_head
 from train.train import save_checkpoint
 
 
@@ -190,7 +190,7 @@ def with_head(model: CornerNet, name: str, width: int, W, b, threshold: float) -
     logit), so that SEEN (0.5) is where the hidden logit reaches ``threshold``."""
     if SEEN != 0.5:
         raise VisibilityError("the head's bias puts its operating point at 0.5")
-    out = build_model(name, width=width, stacks=1 + len(model.stacks), visibility=True)
+    out = build_model(name, width=width, **shape_of(model), visibility=True)
     state = without_visibility_head(model.state_dict())
     missing, _ = out.load_state_dict(state, strict=False)
     if set(missing) != {"visibility.weight", "visibility.bias"}:
