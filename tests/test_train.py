@@ -188,48 +188,51 @@ def test_a_run_starts_from_another_runs_weights(tiny, tmp_path, capsys):
         train(_cfg(tiny, tuned, epochs=2), resume=True, init=first / "last.pt")
 
 
-def test_a_run_with_a_stack_more_starts_from_the_network_it_grows(tiny, tmp_path, capsys):
+@pytest.mark.parametrize(
+    "grown_model, said, holds, refused",
+    [
+        (
+            {"name": "fast", "width": 8, "stacks": 2},
+            "the 1 added start closed",
+            lambda model, config: len(model.stacks) == 1 and config["model"]["stacks"] == 2,
+            r"holds model.*'stacks': 2",
+        ),
+        (
+            {"name": "fast", "width": 8, "context": True},
+            "the one added starts closed",
+            lambda model, config: (
+                model.hourglass.context is not None and config["model"]["context"] is True
+            ),
+            r"holds model.*'context': True",
+        ),
+    ],
+    ids=["a stack more", "attention"],
+)
+def test_a_grown_run_starts_from_the_network_it_grows(
+    tiny, tmp_path, capsys, grown_model, said, holds, refused
+):
     from models.checkpoint import load_checkpoint
 
     first = tmp_path / "first"
     train(_cfg(tiny, first, epochs=1))
-    two = {"name": "fast", "width": 8, "stacks": 2}
     grown = tmp_path / "grown"
     capsys.readouterr()
-    train(_cfg(tiny, grown, model=two, epochs=1, lr=1e-9), init=first / "last.pt")
-    assert "the 1 added start closed" in capsys.readouterr().out
+    train(_cfg(tiny, grown, model=grown_model, epochs=1, lr=1e-9), init=first / "last.pt")
+    assert said in capsys.readouterr().out
     # The gate barely moved (lr ~0), so the grown run's loss before training is the
     # first run's after it: the same network.
     assert float(_rows(grown)[0]["val_loss"]) == pytest.approx(
         float(_rows(first)[0]["val_loss"]), rel=1e-4
     )
-    model, config = load_checkpoint(grown / "last.pt")
-    assert len(model.stacks) == 1 and config["model"]["stacks"] == 2
-    # Fewer stacks than the checkpoint holds: refused, both named.
-    with pytest.raises(TrainError, match=r"holds model.*'stacks': 2"):
+    assert holds(*load_checkpoint(grown / "last.pt"))
+    # Back to the network without what was added: refused, both named.
+    with pytest.raises(TrainError, match=refused):
         train(_cfg(tiny, tmp_path / "shrunk", epochs=1), init=grown / "last.pt")
 
 
-def test_a_run_with_attention_starts_from_the_network_without_it(tiny, tmp_path, capsys):
-    from models.checkpoint import load_checkpoint
-
+def test_a_network_is_not_widened_and_given_attention_at_once(tiny, tmp_path):
     first = tmp_path / "first"
     train(_cfg(tiny, first, epochs=1))
-    seeing = {"name": "fast", "width": 8, "context": True}
-    grown = tmp_path / "grown"
-    capsys.readouterr()
-    train(_cfg(tiny, grown, model=seeing, epochs=1, lr=1e-9), init=first / "last.pt")
-    assert "the one added starts closed" in capsys.readouterr().out
-    # lr ~0: the grown run's loss before training is the first run's after it.
-    assert float(_rows(grown)[0]["val_loss"]) == pytest.approx(
-        float(_rows(first)[0]["val_loss"]), rel=1e-4
-    )
-    model, config = load_checkpoint(grown / "last.pt")
-    assert model.hourglass.context is not None and config["model"]["context"] is True
-    # Back to a network without it: refused, both named.
-    with pytest.raises(TrainError, match=r"holds model.*'context': True"):
-        train(_cfg(tiny, tmp_path / "shrunk", epochs=1), init=grown / "last.pt")
-    # Widened and given attention at once: refused (widening does not know the block).
     with pytest.raises(TrainError, match="cannot be widened with the bottleneck's attention"):
         train(
             _cfg(tiny, tmp_path / "w", model={"name": "fast", "width": 16, "context": True}),
