@@ -39,7 +39,13 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))  # run as a scri
 from mixline.fileio import atomic_write_bytes, atomic_write_text
 from mixline.progress import Progress
 from mixline.yamlio import ConfigError
-from models.corner_net import build_model, has_visibility_head, pad_to, without_visibility_head
+from models.corner_net import (
+    build_model,
+    has_visibility_head,
+    model_shape,
+    pad_to,
+    without_visibility_head,
+)
 from models.losses import CornerLoss, positive_mask
 from models.widen import WidenError, widen
 from train.augment import augment
@@ -121,9 +127,10 @@ def load_init_weights(model: torch.nn.Module, path: Path, cfg: TrainConfig) -> N
     ckpt = load_checkpoint_state(path)
     saved = ckpt.get("config", {}).get("model", {}) if isinstance(ckpt, dict) else {}
     want = cfg.model.model_dump()
-    saved_stacks = saved.get("stacks", 1)  # checkpoints from before stacks hold one
-    saved_width = saved.get("width", want["width"])
-    saved_context = saved.get("context", False)  # checkpoints from before it: none
+    # What it holds as build_model takes it, with model_shape's defaults for checkpoints
+    # written before a key; a width it does not give is taken to be the config's.
+    held = model_shape({"name": want["name"], "width": want["width"]} | saved)
+    saved_stacks, saved_width, saved_context = held["stacks"], held["width"], held["context"]
     if saved and (
         saved.get("name") != want["name"]
         or want["width"] not in (saved_width, 2 * saved_width)
