@@ -629,6 +629,7 @@ class Locator:
             fit = self._refine(loc, found, product, seen, sigma_px, HIDDEN_REACH)
         except PoseError as exc:
             return str(exc)
+        loc.turn_sigma_deg = turn_sigma_deg(fit)
         if problem := self._outline_problem(fit, loc, found, product, seen, sigma_px):
             return problem
         obj = product.top_plate_corners_mm
@@ -734,9 +735,7 @@ class Locator:
     def _outline_problem(
         self, fit: EdgeFit, loc: Location, found: Found, product: Product, seen, sigma_px
     ) -> str:
-        """Why an outline fit is not to be trusted, or "" (outline_fit_problem); its turn
-        in loc.turn_sigma_deg."""
-        loc.turn_sigma_deg = turn_sigma_deg(fit)
+        """Why an outline fit is not to be trusted, or "" (outline_fit_problem)."""
         offsets = corner_offsets_px(found.camera, fit.T_eth_object, product, loc.uv_px)
         off = float(np.median(offsets[seen]))
         T_belt_object = se3.compose(se3.invert(self.T_eth_belt), fit.T_eth_object)

@@ -236,11 +236,8 @@ class MultiLocator:
         # across the seam, split two and two along its length, shows each camera its
         # near end's edge from outside: the fit then holds its tilt about that length by
         # little. On 15 units of the wide belt (seed 1) the four worst (2.1-3.9 mm, up to
-        # 1.8 deg) had a 1-sigma turn of 0.17-0.68 deg, the others 0.09 at most.
-        # A unit lying across the seam shows each camera its near end's edge from
-        # outside (the lip, not the outline). With its long edges alone and the corners,
-        # the fit tilted such units by tenths of a degree (2.3 mm off at 0.6 deg on
-        # one): refused, as one camera refuses.
+        # 1.8 deg) had a 1-sigma turn of 0.17-0.68 deg, the others 0.09 at most: refused,
+        # as one camera refuses.
         off = float(np.median(_off_px(views, T_belt_object)))
         tolerance = self.config.height_tolerance_mm
         return outline_fit_problem(

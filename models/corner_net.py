@@ -66,8 +66,23 @@ def cell_positions(h: int, w: int, periods: tuple[float, ...], like: torch.Tenso
     return torch.stack(waves)[None]
 
 
+#: How much faster a gate moves than the weights it gates: its steps under Adam (about
+#: the learning rate each) are this many times larger, so that a gate that starts shut
+#: can open within a short fine-tune (an untuned choice: in ft12, 2,500 steps at lr
+#: 1.25e-4 took GATE_GAIN x gate to 0.001-0.045 per channel).
+GATE_GAIN = 30.0
+
+
+def gated_residual(x: torch.Tensor, gate: torch.Tensor, branch: torch.Tensor) -> torch.Tensor:
+    """x + GATE_GAIN * gate * branch: a block that adds nothing while its gate is 0.
+
+    x, branch: (B, C, H, W); gate: (1, C, 1, 1), one per channel, starting at 0, so
+    that a network given the block computes exactly what it computed before."""
+    return x + GATE_GAIN * gate * branch
+
+
 class GatedAttention(nn.Module):
-    """Self-attention over every cell of a map: x + GAIN * gate * attention(x).
+    """Self-attention over every cell of a map: x + GATE_GAIN * gate * attention(x).
 
     Each cell reads every other directly (scaled dot-product attention, ``heads``
     heads), its queries and keys told the cells' places (``cell_positions``, learnt
@@ -78,7 +93,6 @@ class GatedAttention(nn.Module):
     starts at 0, so a network given this block computes exactly what it computed
     before (as ``GatedStack``)."""
 
-    GAIN = 30.0
     PERIODS = (4.0, 8.0, 16.0, 32.0)
 
     def __init__(self, channels: int, heads: int = 4) -> None:
@@ -102,7 +116,7 @@ class GatedAttention(nn.Module):
         )
         weights = torch.softmax(q.transpose(-1, -2) @ k / (c // self.heads) ** 0.5, dim=-1)
         read = (v @ weights.transpose(-1, -2)).reshape(b, c, h, w)
-        return x + self.GAIN * self.gate * self.out(read)
+        return gated_residual(x, self.gate, self.out(read))
 
 
 class Hourglass(nn.Module):
@@ -142,18 +156,13 @@ class Hourglass(nn.Module):
 
 
 class GatedStack(nn.Module):
-    """A further hourglass on the features: x + GAIN * gate * hourglass(x).
+    """A further hourglass on the features: x + GATE_GAIN * gate * hourglass(x).
 
     Stacked hourglasses (Newell et al.) let each one correct the one before with the
     whole image in view again. The gate (one per channel) starts at 0, so a network
     given a stack more computes exactly what it computed before: a fine-tune can start
-    from a network with fewer stacks. GAIN makes the gate's steps under Adam (about the
-    learning rate each) that many times larger, so that it can open within a short
-    fine-tune (an untuned choice: in ft12, 2,500 steps at lr 1.25e-4 took GAIN x gate
-    to 0.001-0.045 per channel).
+    from a network with fewer stacks (``gated_residual``).
     """
-
-    GAIN = 30.0
 
     def __init__(self, channels: list[int], dilations: tuple[int, ...] = (1,)) -> None:
         super().__init__()
@@ -161,7 +170,7 @@ class GatedStack(nn.Module):
         self.gate = nn.Parameter(torch.zeros(1, channels[0], 1, 1))
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return x + self.GAIN * self.gate * self.hourglass(x)
+        return gated_residual(x, self.gate, self.hourglass(x))
 
 
 class CornerNet(nn.Module):

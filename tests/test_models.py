@@ -5,7 +5,7 @@ import torch
 import torch.nn.functional as F  # noqa: N812 (the usual name)
 
 from models.blocks import FeatureModule
-from models.corner_net import MODELS, build_model, cell_positions, pad_to
+from models.corner_net import GATE_GAIN, MODELS, build_model, cell_positions, pad_to
 
 
 @pytest.mark.parametrize("name", sorted(MODELS))
@@ -99,7 +99,7 @@ def test_attention_with_equal_scores_adds_the_mean_over_the_cells():
         x = torch.rand(2, c, 3, 5)
         got = block(x)
         mean = block.norm(x).mean(dim=(2, 3), keepdim=True)
-    assert torch.allclose(got, x + block.GAIN * 0.5 * mean, atol=1e-5)
+    assert torch.allclose(got, x + GATE_GAIN * 0.5 * mean, atol=1e-5)
 
 
 def test_attention_reads_as_pytorch_scaled_dot_product_attention():
@@ -118,7 +118,7 @@ def test_attention_reads_as_pytorch_scaled_dot_product_attention():
             for t in block.qkv(block.norm(x) + where).chunk(3, dim=1)
         )
         read = F.scaled_dot_product_attention(q, k, v).transpose(-1, -2).reshape(2, 64, 3, 4)
-        want = x + block.GAIN * 0.1 * block.out(read)
+        want = x + GATE_GAIN * 0.1 * block.out(read)
     assert torch.allclose(got, want, atol=1e-5)
 
 
