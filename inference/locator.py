@@ -110,10 +110,9 @@ def as_grey(image: Any) -> np.ndarray:
         image = cv2.cvtColor(image, code)
     if image.ndim != 2:
         raise LocateInputError(f"the image must be grey, BGR or BGRA, got shape {image.shape}")
-    if image.dtype == np.uint8:
-        return image.astype(np.float32) / 255.0
-    if image.dtype == np.uint16:
-        return image.astype(np.float32) / 65535.0
+    if image.dtype in (np.uint8, np.uint16):  # one pass, as astype then / (bit for bit)
+        full = np.float32(np.iinfo(image.dtype).max)
+        return np.divide(image, full, dtype=np.float32)
     if image.dtype in (np.float32, np.float64):
         if not np.all(np.isfinite(image)) or image.min() < 0 or image.max() > 1:
             raise LocateInputError("a float image must hold finite values in [0, 1]")

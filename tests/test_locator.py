@@ -84,6 +84,7 @@ def _blank(camera=WORK):
 def test_grey_conversion_of_the_accepted_formats():
     g = np.full((4, 6), 51, np.uint8)
     np.testing.assert_allclose(as_grey(g), 0.2, atol=1e-7)
+    assert as_grey(g).dtype == np.float32 and as_grey(g.astype(np.uint16)).dtype == np.float32
     np.testing.assert_allclose(as_grey(g[..., None]), 0.2, atol=1e-7)
     bgr = np.zeros((4, 6, 3), np.uint8)
     bgr[..., 1] = 255  # pure green: 0.587 of white (ITU-R BT.601, OpenCV's weights)
