@@ -8,7 +8,8 @@ the decoder's upsampled map (hourglass, Newell et al.); a 3x3 convolution + ReLU
 ``fast``: our variant from the same blocks. A stride-4 stem (two 3x3 stride-2
 convolutions) puts the hourglass at a quarter of the resolution (16 times fewer
 positions); three poolings, channels doubling at each, and a dilated bottleneck give
-each output a receptive field of 635 px, wider than the 648 px working image's height:
+each output a receptive field of 635-667 px (by where its cell falls against the
+upsamplings), more than the 486 px working image's height and about its 648 px width:
 a corner's name (TL, TR, BR or BL of the product) depends on the unit's marks up to a
 whole unit away (the large type is 400 px long there), and a narrower view cannot tell
 TL from BR. The heatmaps come at stride 4 with a sub-pixel offset head, as in

@@ -20,6 +20,8 @@ from __future__ import annotations
 import torch
 from torch import nn
 
+from models.corner_net import GatedAttention
+
 BLOCK = 4  # the narrow network's channels are copied in blocks of this many
 
 
@@ -87,7 +89,8 @@ def widen(narrow: nn.Module, wide: nn.Module, seed: int = 0) -> None:
     narrow, wide: the same network (same module names) at width w and 2 w. Every
     Conv2d and GroupNorm is mapped (module docstring), and each parameter of a module
     that is neither (a GatedStack's per-channel gate) is copied channel by channel.
-    WidenError names the first module that does not map. seed: the shares' draw.
+    WidenError names the first module that does not map (the attention block never
+    does). seed: the shares' draw.
     """
     gen = torch.Generator().manual_seed(seed)
     modules_n, modules_w = dict(narrow.named_modules()), dict(wide.named_modules())
@@ -113,6 +116,13 @@ def widen(narrow: nn.Module, wide: nn.Module, seed: int = 0) -> None:
 
 def _widen_module(w_mod: nn.Module, n_mod: nn.Module, gen: torch.Generator) -> None:
     """One module's own parameters (``widen``); WidenError says what does not map."""
+    if isinstance(w_mod, GatedAttention):
+        # Its scores are dot products over a head's channels, scaled by the square root
+        # of their number: with every channel copied twice they come out sqrt(2) larger.
+        raise WidenError(
+            "the attention block (model.context) does not widen (its scores would grow by "
+            "sqrt(2)): widen the network without it, then add it"
+        )
     if isinstance(w_mod, nn.Conv2d):
         shape = ("kernel_size", "stride", "padding", "dilation", "groups")
         if w_mod.groups != 1 or any(getattr(w_mod, k) != getattr(n_mod, k) for k in shape):

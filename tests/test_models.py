@@ -3,6 +3,7 @@
 import pytest
 import torch
 import torch.nn.functional as F  # noqa: N812 (the usual name)
+from torch import nn
 
 from models.blocks import FeatureModule
 from models.corner_net import GATE_GAIN, MODELS, build_model, cell_positions, pad_to
@@ -73,7 +74,10 @@ def test_an_added_attention_block_starts_closed_and_then_reads_the_whole_map():
     assert torch.equal(got["offsets"], ref["offsets"])
 
     # Opened, a cell reads the far end of the map: 11 cells away, beyond any 3x3 reach.
+    # GroupNorm's statistics link every cell to every other too: without it, only the
+    # attention does.
     block = wide_view.hourglass.context
+    block.norm = nn.Identity()
     with torch.no_grad():
         block.gate.fill_(0.01)
     x = torch.rand(1, 64, 2, 12, requires_grad=True)
@@ -157,8 +161,6 @@ def test_padding_is_after_the_image():
 
 
 def test_flop_count_of_a_hand_worked_convolution():
-    from torch import nn
-
     from models.flops import count_flops
 
     # 3x3, 2 -> 5 channels, bias, on 1 x 2 x 8 x 6 with padding 1: 5 * 8 * 6 = 240

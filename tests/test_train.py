@@ -11,7 +11,7 @@ from data_synth.dataset import generate
 from mixline.config import CONFIG_DIR
 from mixline.yamlio import ConfigError
 from train.config import TrainConfig, load_train_config
-from train.train import TrainError, main, train
+from train.train import CSV_FIELDS, TrainError, main, train
 
 QUIET = {
     "rotation_deg": 0,
@@ -140,6 +140,25 @@ def test_runs_are_not_overwritten_or_resumed_with_another_config(tiny, tmp_path,
         f.write(",".join(["2"] + ["0"] * 10) + "\n")
     train(_cfg(tiny, out, epochs=2), resume=True)
     assert [r["epoch"] for r in _rows(out)] == ["1", "2"]
+    # A stop after last.pt and before the log's row: the resume writes that row back.
+    log = (out / "metrics.csv").read_text().splitlines()
+    (out / "metrics.csv").write_text("\n".join(log[:-1]) + "\n")
+    train(_cfg(tiny, out, epochs=3), resume=True)
+    rows = _rows(out)
+    assert [r["epoch"] for r in rows] == ["1", "2", "3"]
+    assert rows[1]["val_loss"] == log[-1].split(",")[CSV_FIELDS.index("val_loss")]
+    # A log or a checkpoint that is not one: the file named, and what is wrong with it.
+    (out / "metrics.csv").write_text((out / "metrics.csv").read_text() + "x\n")
+    with pytest.raises(TrainError, match=r"metrics\.csv, line 5: no epoch number \('x'\)"):
+        train(_cfg(tiny, out, epochs=4), resume=True)
+    state = torch.load(out / "last.pt", weights_only=True)
+    del state["rng"]["generator"], state["optimizer"]
+    torch.save(state, out / "last.pt")
+    with pytest.raises(
+        TrainError,
+        match=r"last\.pt is not a complete checkpoint: it has no optimizer, rng\.generator",
+    ):
+        train(_cfg(tiny, out, epochs=4), resume=True)
     (out / "last.pt").write_bytes(b"broken")
     argv = ["--config", str(tmp_path / "c.yaml"), "--resume"]
     (tmp_path / "c.yaml").write_text(yaml.safe_dump(_cfg(tiny, out, epochs=3).model_dump()))

@@ -1,5 +1,8 @@
 """Fitting a network's visibility head (train/visibility.py) on hand-made features."""
 
+import json
+
+import cv2
 import numpy as np
 import pytest
 import torch
@@ -13,6 +16,7 @@ from train.visibility import (
     fit_weights,
     hidden_logits,
     operating_threshold,
+    reached,
     roc_area,
     with_head,
     write_checkpoint,
@@ -76,6 +80,15 @@ def test_the_operating_threshold_calls_the_asked_share_hidden():
     assert np.mean(z >= t) == pytest.approx(0.9)
     with pytest.raises(VisibilityError, match="no hidden"):
         operating_threshold(np.array([]), 0.9)
+
+
+def test_the_operating_point_is_recorded_as_it_came_out_not_as_asked():
+    # Three hidden corners, 0.9 asked: their 0.1 quantile is 0.2, over which 2 of 3 lie.
+    z_hidden = np.array([0.0, 1.0, 2.0])
+    t = operating_threshold(z_hidden, 0.9)
+    assert t == pytest.approx(0.2)
+    got = reached(z_hidden, np.array([-1.0, 0.5, 3.0, -2.0]), t)
+    assert got == {"recall": pytest.approx(2 / 3), "visible_called_hidden": pytest.approx(0.5)}
 
 
 def test_the_false_hidden_threshold_calls_at_most_the_asked_share_of_visible_ones():
@@ -146,6 +159,25 @@ def test_the_command_line_turns_faults_into_one_line(tmp_path, capsys):
         main(["--checkpoint", "x.pt", "--recall", "0.9", "--visible-called-hidden", "0.05", *base])
     assert "not allowed with argument" in capsys.readouterr().err
     assert not (tmp_path / "o.pt").exists()
+
+
+def test_an_image_the_pipeline_cannot_take_is_named(tmp_path):
+    from inference.locator import Locator
+    from mixline.cell import Cell
+    from mixline.config import load_catalogue
+    from train.visibility import gather
+
+    catalogue = load_catalogue()
+    cv2.imwrite(str(tmp_path / "small.png"), np.zeros((10, 10), np.uint8))
+    unit = {"T_eth_object": np.eye(4).tolist(), "keypoints": [0.0] * 12}
+    coco = {
+        "images": [{"id": 1, "file_name": "small.png"}],
+        "annotations": [{"image_id": 1, "product": catalogue.products[0].name, **unit}],
+    }
+    (tmp_path / "annotations.json").write_text(json.dumps(coco))
+    never = Locator(Cell.load(), network=None)  # refused before the network would run
+    with pytest.raises(VisibilityError, match=r"small\.png: a 10 x 10 image is too small"):
+        gather(never, None, [tmp_path], catalogue, "features")
 
 
 def test_the_fitted_checkpoint_keeps_its_source_and_loads_with_the_head(tmp_path):

@@ -81,3 +81,8 @@ def test_networks_of_other_shapes_are_refused():
     # Two stacks into one: the narrow network's second stack has nowhere to go.
     with pytest.raises(WidenError, match=r"stacks\.0: only in the narrow network"):
         widen(_narrow("fast", 8, stacks=2), build_model("fast", width=16))
+    # Attention: its scores would grow by sqrt(2) with every channel copied.
+    with pytest.raises(WidenError, match=r"hourglass\.context: the attention block"):
+        widen(
+            build_model("fast", width=8, context=True), build_model("fast", width=16, context=True)
+        )

@@ -7,8 +7,8 @@ Renders the synthetic datasets the config names if they are not there yet (`mixl
 synth`, resumable), then trains with Adam, halving the learning rate when the
 validation loss has not fallen for ``optim.plateau_patience`` epochs (or, with
 ``optim.schedule=cosine``, lowering it along half a cosine to ``optim.lr_final``). Each epoch
-appends a row to RUN/metrics.csv, redraws RUN/curves.png and writes RUN/last.pt (and
-RUN/best.pt when the validation PCKm(0.01) improves), atomically. A checkpoint holds
+writes RUN/last.pt (and RUN/best.pt when the validation PCKm(0.01) improves), then
+RUN/metrics.csv with a row more, each atomically, and redraws RUN/curves.png. A checkpoint holds
 the weights, the optimizer and scheduler, the epoch, the best metric, the random
 states and the resolved config; ``--resume`` goes on from RUN/last.pt.
 
@@ -102,12 +102,28 @@ def save_checkpoint(path: Path, state: dict) -> None:
     atomic_write_bytes(path, buf.getvalue())
 
 
-def load_checkpoint_state(path: Path) -> dict:
-    """A run's checkpoint (weights, optimizer, ...) as saved; TrainError if unreadable."""
+#: What --resume reads from a run's last.pt (rng: "torch" and "generator").
+RESUME_KEYS = ("model", "optimizer", "scheduler", "epoch", "best_metric", "rng", "config")
+
+
+def load_checkpoint_state(path: Path, need: tuple[str, ...] = ()) -> dict:
+    """A run's checkpoint (weights, optimizer, ...) as saved; TrainError if unreadable,
+    not a checkpoint's dict, or without one of the keys ``need``."""
     try:
-        return torch.load(path, map_location="cpu", weights_only=True)
+        ckpt = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as exc:  # torch raises pickle's, zip's or its own errors
         raise TrainError(f"cannot read checkpoint {path} ({type(exc).__name__})") from None
+    if not isinstance(ckpt, dict):
+        raise TrainError(f"{path} is not a checkpoint (it holds a {type(ckpt).__name__})")
+    missing = [k for k in need if k not in ckpt]
+    if "rng" in need and "rng" in ckpt:
+        rng = ckpt["rng"]
+        missing += [
+            f"rng.{k}" for k in ("torch", "generator") if not isinstance(rng, dict) or k not in rng
+        ]
+    if missing:
+        raise TrainError(f"{path} is not a complete checkpoint: it has no {', '.join(missing)}")
+    return ckpt
 
 
 def load_init_weights(model: torch.nn.Module, path: Path, cfg: TrainConfig) -> None:
@@ -124,8 +140,11 @@ def load_init_weights(model: torch.nn.Module, path: Path, cfg: TrainConfig) -> N
     holds, twice as wide. A visibility head (models.corner_net) is left behind: it
     reads the features of the network it was fitted on, which training changes; fit it
     again afterwards (train/visibility.py)."""
-    ckpt = load_checkpoint_state(path)
-    saved = ckpt.get("config", {}).get("model", {}) if isinstance(ckpt, dict) else {}
+    ckpt = load_checkpoint_state(path, need=("model",))
+    config = ckpt.get("config", {})
+    saved = config.get("model", {}) if isinstance(config, dict) else None
+    if not isinstance(saved, dict):
+        raise TrainError(f"--init: {path}'s config holds no model section")
     want = cfg.model.model_dump()
     # What it holds as build_model takes it, with model_shape's defaults for checkpoints
     # written before a key; a width it does not give is taken to be the config's.
@@ -255,7 +274,9 @@ def train(
     """Train by ``cfg`` (module docstring); returns the last epoch's metrics row.
     resume: go on from RUN/last.pt. overwrite: start afresh where a run already is.
     init: a checkpoint whose weights a fresh run starts from (fine-tuning: a new
-    optimizer, epoch 1, the run's own config; the network must be the same)."""
+    optimizer, epoch 1, the run's own config; the network the same, or one that grows
+    into the config's: fewer stacks, no attention block, half the width, as
+    ``load_init_weights`` says)."""
     if init is not None and resume:
         raise TrainError(
             "--init starts a new run from a model's weights; --resume goes on with one"
@@ -322,8 +343,8 @@ def train(
     if resume:
         if not last.exists():
             raise TrainError(f"--resume: no checkpoint {last}")
-        ckpt = load_checkpoint_state(last)
-        changed = config_changes(ckpt.get("config", {}), cfg)
+        ckpt = load_checkpoint_state(last, need=RESUME_KEYS)
+        changed = config_changes(ckpt["config"], cfg)
         if changed:
             why = " under the cosine schedule, which spans all the epochs" if cosine else ""
             raise TrainError(
@@ -337,7 +358,7 @@ def train(
         torch.set_rng_state(ckpt["rng"]["torch"])
         gen.set_state(ckpt["rng"]["generator"])
         if rank == 0:
-            _truncate_metrics(metrics_path, start_epoch)
+            _resume_metrics(metrics_path, start_epoch, ckpt.get("metrics"))
     elif last.exists() and not overwrite:
         raise TrainError(f"{out} holds a run already: --resume it, or --overwrite it")
     elif rank == 0:
@@ -425,17 +446,13 @@ def train(
         }
         # best.pt before last.pt (last.pt records the best so far: a crash between the two
         # must not leave a stale best.pt for good), and the log after both (a resume
-        # repeats an epoch whose checkpoint is missing, and cuts its row).
+        # repeats an epoch whose checkpoint is missing and cuts its row, and writes the
+        # row of the checkpoint's epoch if the log lacks it).
         if score > best:
             best = score
             save_checkpoint(out / "best.pt", state)
         save_checkpoint(last, state)
-        new = not metrics_path.exists()
-        with open(metrics_path, "a", newline="") as f:
-            w = csv.DictWriter(f, CSV_FIELDS)
-            if new:
-                w.writeheader()
-            w.writerow({k: _csv_value(v) for k, v in row.items()})
+        _write_metrics(metrics_path, [*_read_metrics(metrics_path), _csv_row(row)])
         plot_curves(metrics_path, out / "curves.png")
         median = row["median_error_px"]
         print(
@@ -458,26 +475,42 @@ def train(
     return summary
 
 
-def _csv_value(v: object) -> object:
-    if v is None:
-        return ""
-    return f"{v:.6g}" if isinstance(v, float) else v
+def _csv_row(row: dict) -> dict:
+    """An epoch's metrics as metrics.csv holds them (None empty, floats to 6 digits)."""
+    return {
+        k: "" if v is None else f"{v:.6g}" if isinstance(v, float) else v for k, v in row.items()
+    }
 
 
-def _truncate_metrics(path: Path, done_epochs: int) -> None:
-    """Keep the rows of the first ``done_epochs`` epochs (a checkpoint's), drop later ones."""
+def _read_metrics(path: Path) -> list[dict]:
+    """metrics.csv's rows ([] if there is none); TrainError for a log that is not one."""
     if not path.exists():
-        return
+        return []
     with open(path, newline="") as f:
         rows = list(csv.DictReader(f))
-    kept = [r for r in rows if int(r["epoch"]) <= done_epochs]
-    if len(kept) == len(rows):
-        return
+    for i, r in enumerate(rows, start=2):
+        if not str(r.get("epoch") or "").isdigit():
+            raise TrainError(f"{path}, line {i}: no epoch number ({r.get('epoch')!r})")
+    return rows
+
+
+def _write_metrics(path: Path, rows: list[dict]) -> None:
+    """metrics.csv written whole through a temporary file: never half a row."""
     buf = io.StringIO()
     w = csv.DictWriter(buf, CSV_FIELDS, lineterminator="\n")
     w.writeheader()
-    w.writerows(kept)
+    w.writerows(rows)
     atomic_write_text(path, buf.getvalue())
+
+
+def _resume_metrics(path: Path, done_epochs: int, last_row: dict | None) -> None:
+    """The log of a run resumed after ``done_epochs`` epochs: their rows, the later ones
+    (written after the last checkpoint) cut, and the checkpoint's own row (``last_row``)
+    put back if a stop before the log's write lost it."""
+    rows = [r for r in _read_metrics(path) if int(r["epoch"]) <= done_epochs]
+    if last_row is not None and not any(int(r["epoch"]) == done_epochs for r in rows):
+        rows.append(_csv_row(last_row))
+    _write_metrics(path, rows)
 
 
 def main(argv: list[str] | None = None) -> int:

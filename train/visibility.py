@@ -40,7 +40,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))  # run as a scri
 
 from inference.accuracy import AccuracyError, read_labelled_set
 from inference.decode import SEEN, THRESHOLD
-from inference.locator import Locator
+from inference.locator import LocateInputError, Locator
 from mixline.cell import Cell
 from mixline.config import ConfigError, load_catalogue
 from mixline.progress import Progress
@@ -80,10 +80,14 @@ def gather(locator: Locator, net: KeepFeatures, roots: list[Path], catalogue, de
                 unit = units.get(im["id"])
                 if unit is None:
                     continue
-                image = cv2.imread(str(root / im["file_name"]), cv2.IMREAD_UNCHANGED)
+                path = root / im["file_name"]
+                image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
                 if image is None:
-                    raise VisibilityError(f"{root / im['file_name']}: not an image")
-                found = locator.corners(image)
+                    raise VisibilityError(f"{path}: not an image")
+                try:
+                    found = locator.corners(image)
+                except LocateInputError as exc:
+                    raise VisibilityError(f"{path}: {exc}") from None
                 vis = np.asarray(unit["keypoints"], float).reshape(4, 3)[:, 2]
                 keep = (found.score > THRESHOLD) & (vis > 0)
                 # At each peak's own cell, where inference reads the head (inference.decode).
@@ -166,11 +170,22 @@ def hidden_logits(W, b, X, corner) -> np.ndarray:
 
 
 def operating_threshold(z_hidden: np.ndarray, recall: float) -> float:
-    """The logit at or over which ``recall`` of the hidden corners (their logits
-    z_hidden) are called hidden."""
+    """The logit at or over which about ``recall`` of the hidden corners (their logits
+    z_hidden) are called hidden: their (1 - recall) quantile, interpolated, so that
+    with few of them fewer may be (3 hidden corners, 0.9 asked: 2 of them).
+    ``reached`` gives the shares that come out."""
     if not len(z_hidden):
         raise VisibilityError("no hidden corner was found in the calibration sets")
     return float(np.quantile(z_hidden, 1 - recall))
+
+
+def reached(z_hidden: np.ndarray, z_visible: np.ndarray, threshold: float) -> dict:
+    """The shares of the hidden and of the visible corners (their logits) called hidden
+    at ``threshold`` (at or over it): the operating point as it came out."""
+    return {
+        "recall": float(np.mean(z_hidden >= threshold)),
+        "visible_called_hidden": float(np.mean(z_visible >= threshold)),
+    }
 
 
 def false_hidden_threshold(z_visible: np.ndarray, rate: float) -> float:
@@ -241,8 +256,8 @@ def fit_visibility_head(
         "roc_area": {("shared" if s else "per corner"): area[s] for s in kinds},
         # What was asked for, and (recall, visible_called_hidden) as they came out.
         "operating_point": "recall" if recall is not None else "visible_called_hidden",
-        "recall": recall if recall is not None else float(np.mean(z[hc] >= threshold)),
-        "visible_called_hidden": float(np.mean(z[~hc] >= threshold)),
+        "asked": recall if recall is not None else visible_called_hidden,
+        **reached(z[hc], z[~hc], threshold),
         "n_fit": {"hidden": int(hf.sum()), "visible": int((~hf).sum())},
         "n_calibrate": {"hidden": int(hc.sum()), "visible": int((~hc).sum())},
     }
