@@ -123,8 +123,14 @@ def _station_boards(args) -> tuple[Board, list[np.ndarray], list[np.ndarray], li
 
 
 def _write(args, out: dict, changes: dict) -> dict:
-    """The result as YAML in --out, and into --update-cell's config if given."""
-    atomic_write_text(args.out, yaml.safe_dump(out, sort_keys=False, default_flow_style=None))
+    """The result as YAML in --out, and into --update-cell's config if given (checked
+    to be there before anything is written)."""
+    if args.update_cell and not Path(args.update_cell).is_file():
+        raise CalibError(f"--update-cell: no file {args.update_cell}")
+    try:
+        atomic_write_text(args.out, yaml.safe_dump(out, sort_keys=False, default_flow_style=None))
+    except OSError as exc:
+        raise CalibError(f"cannot write {args.out}: {exc.strerror or exc}") from None
     if args.update_cell:
         _update_cell(args.update_cell, changes)
     return out
@@ -259,17 +265,28 @@ def _update_camera(body: str, value: dict, indent: str, path: Path, name: str) -
             f"the images {size[0]} x {size[1]}: not updated"
         )
     rows = "".join(f"{indent}  - [{', '.join(f'{x:.9g}' for x in row)}]\n" for row in value["K"])
-    body = re.sub(
+    body, n_K = re.subn(
         rf"^{indent}K:\n(?:{indent}  - .*\n)+", f"{indent}K:\n{rows}", body, count=1, flags=re.M
     )
     dist_text = ", ".join(f"{x:.9g}" for x in value["dist"])
-    return re.sub(
+    body, n_dist = re.subn(
         rf"^{indent}dist: \[[^\]]*\](.*)\n",
         lambda d: f"{indent}dist: [{dist_text}]{d.group(1)}\n",
         body,
         count=1,
         flags=re.M,
     )
+    # Written another way (K in one line, dist as a list of lines), the key would be
+    # left as it was while the other changed.
+    for key, n, form in (
+        ("K", n_K, "'K:' and a line '- [...]' per row"),
+        ("dist", n_dist, "'dist: [...]'"),
+    ):
+        if not n:
+            raise CalibError(
+                f"{path}: camera {name!r}'s {key} is not written as {form}: not updated"
+            )
+    return body
 
 
 def _extra_span(text: str, path: Path, name: str) -> tuple[int, int]:

@@ -28,6 +28,7 @@ import numpy as np
 import yaml
 
 from mixline import se3
+from mixline.camera import DIST_LENGTHS
 
 
 class PoseFileError(ValueError):
@@ -116,7 +117,8 @@ def read_poses(source: Path | str) -> tuple[list[np.ndarray], list[int] | None]:
 
 
 def read_intrinsics(path: Path | str) -> tuple[np.ndarray, np.ndarray, tuple[int, int] | None]:
-    """(K (3, 3), dist (5,), image size (w, h) or None) from mixline's intrinsics file
+    """(K (3, 3), dist (n,) with n in DIST_LENGTHS (ViSP's: 5), image size (w, h) or
+    None) from mixline's intrinsics file
     (YAML/JSON: K, dist, image_size) or ViSP's camera XML."""
     path = Path(path)
     if path.suffix.lower() == ".xml":
@@ -142,7 +144,14 @@ def read_intrinsics(path: Path | str) -> tuple[np.ndarray, np.ndarray, tuple[int
         K = np.array([[number("px"), 0, number("u0")], [0, number("py"), number("v0")], [0, 0, 1]])
         dist = np.array([number("kud", 0.0), 0, 0, 0, 0], float)
         w, h = root.find("camera/image_width"), root.find("camera/image_height")
-        size = (int(w.text), int(h.text)) if w is not None and h is not None else None
+        size = None
+        if w is not None and h is not None:
+            try:
+                size = (int(w.text), int(h.text))
+            except (TypeError, ValueError):
+                raise PoseFileError(
+                    f"{path}: camera/image_width and height must be whole numbers"
+                ) from None
         return K, dist, size
     data = _load(path)
     if not isinstance(data, dict) or "K" not in data:
@@ -152,5 +161,16 @@ def read_intrinsics(path: Path | str) -> tuple[np.ndarray, np.ndarray, tuple[int
         dist = np.asarray(data.get("dist", [0.0] * 5), float).ravel()
     except (TypeError, ValueError) as exc:
         raise PoseFileError(str(exc)) from None
-    size = tuple(data["image_size"]) if "image_size" in data else None
-    return K, dist, size
+    if dist.size not in DIST_LENGTHS or not np.all(np.isfinite(dist)):
+        raise PoseFileError(
+            f"{path}: dist must be {', '.join(map(str, DIST_LENGTHS))} finite numbers "
+            f"(OpenCV's), got {dist.size}"
+        )
+    size = data.get("image_size")
+    if size is not None and not (
+        isinstance(size, (list, tuple))
+        and len(size) == 2
+        and all(isinstance(v, int) and not isinstance(v, bool) and v > 0 for v in size)
+    ):
+        raise PoseFileError(f"{path}: image_size must be [width, height] in pixels, got {size!r}")
+    return K, dist, tuple(size) if size is not None else None

@@ -1049,12 +1049,20 @@ def read_records(path) -> list[dict]:
 
 
 def append_record(path, record: dict) -> None:
-    """Append one record to a trials file as a line, flushed to disk."""
+    """Append one record to a trials file as a line, flushed to disk. A last line cut
+    short (the run stopped while writing it: read_records drops it) is cut off first,
+    so that the record starts a line of its own."""
     import json
     import os
 
-    with open(path, "a") as f:
-        f.write(json.dumps(record) + "\n")
+    with open(path, "a+b") as f:
+        end = f.seek(0, os.SEEK_END)
+        if end:
+            f.seek(end - 1)
+            if f.read(1) != b"\n":
+                f.seek(0)
+                f.truncate(f.read().rfind(b"\n") + 1)
+        f.write((json.dumps(record) + "\n").encode())
         f.flush()
         os.fsync(f.fileno())
 

@@ -493,7 +493,11 @@ def load_model(model: type[Strict], path: Path | str, overrides: Sequence[str] =
             node = node.setdefault(part, {})
             if not isinstance(node, dict):
                 raise ConfigError(path, key, f"{part} is not a section")
-        node[parts[-1]] = yaml.safe_load(text)
+        try:
+            node[parts[-1]] = yaml.safe_load(text)
+        except yaml.YAMLError as exc:
+            problem = getattr(exc, "problem", None) or type(exc).__name__
+            raise ConfigError(path, key, f"{text!r} is not a YAML value ({problem})") from None
     return validate_data(model, data, path)
 
 

@@ -1,11 +1,13 @@
 """Calibration: board specs and detection, pose files, eye-in-hand (calib/)."""
 
 import os
+import re
 from pathlib import Path
 
 import cv2
 import numpy as np
 import pytest
+import yaml
 
 from calib.boards import BoardSpecError, detect, parse_board
 from calib.handeye import HandEyeError, board_pose, check_stations, eye_in_hand
@@ -513,3 +515,44 @@ def test_a_further_guidance_cameras_pose_and_intrinsics_are_updated_in_place(tmp
     assert "# A wide belt" in cell.read_text()
     with pytest.raises(CalibError, match="no guidance camera 'guidance_9'"):
         _update_cell(cell, {_pose_key("guidance_9"): T})
+    # K written in one line: refused, not left as it was beside a new dist.
+    text = cell.read_text()
+    rows = re.search(r"^      K:\n((?:        - .*\n)+)", text, re.M)
+    flow = "[" + ", ".join(r.strip()[2:] for r in rows.group(1).splitlines()) + "]"
+    cell.write_text(text[: rows.start()] + f"      K: {flow}\n" + text[rows.end() :])
+    Cell.load(cell)  # valid YAML, a valid cell
+    with pytest.raises(CalibError, match=r"'guidance_2''s K is not written as 'K:' and a line"):
+        _update_cell(cell, {_intrinsics_key("guidance_2"): changes[_intrinsics_key("guidance_2")]})
+
+
+def test_intrinsics_files_with_a_wrong_distortion_or_size_are_refused(tmp_path):
+    K = [[1600.0, 0, 1290.0], [0, 1600.0, 970.0], [0, 0, 1]]
+    for data, match in [
+        ({"K": K, "dist": [0.1, 0.2, 0.3]}, "dist must be 4, 5, 8, 12, 14 finite numbers"),
+        ({"K": K, "dist": [0.0] * 5, "image_size": [2592]}, "image_size must be"),
+    ]:
+        path = tmp_path / "k.yaml"
+        path.write_text(yaml.safe_dump(data))
+        with pytest.raises(PoseFileError, match=match):
+            read_intrinsics(path)
+    xml = tmp_path / "cam.xml"
+    xml.write_text(
+        "<root><camera><image_width/><image_height>1944</image_height><model>"
+        "<px>1600</px><py>1600</py><u0>1290</u0><v0>970</v0></model></camera></root>"
+    )
+    with pytest.raises(PoseFileError, match="image_width and height must be whole numbers"):
+        read_intrinsics(xml)
+
+
+def test_results_are_not_written_when_their_places_are_not_there(tmp_path):
+    from argparse import Namespace
+
+    from calib.cli import CalibError, _write
+
+    missing = Namespace(out=tmp_path / "out.yaml", update_cell=tmp_path / "none.yaml")
+    with pytest.raises(CalibError, match="--update-cell: no file"):
+        _write(missing, {"a": 1}, {})
+    assert not (tmp_path / "out.yaml").exists()  # nothing written before the refusal
+    no_folder = Namespace(out=tmp_path / "no" / "out.yaml", update_cell=None)
+    with pytest.raises(CalibError, match=r"cannot write .*no/out\.yaml"):
+        _write(no_folder, {"a": 1}, {})

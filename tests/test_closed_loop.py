@@ -114,8 +114,10 @@ def test_the_chain_closes_both_ways():
         reached = reached_flange(T_base_robot, CELL.robot.repeatability_mm, None)
         T_cam_target = T_cam_target_reached(CELL, reached, T_base_object, T_obj_t)
         np.testing.assert_allclose(T_cam_target, preset, atol=1e-9)
-        back = se3.compose(CELL.T_base_eth, T_eth_object)  # and from the guidance side
-        np.testing.assert_allclose(back, T_base_object, atol=1e-9)
+        # The other way round: from the flange, through the camera at its preset and the
+        # target, back to the unit, where the guidance camera put it.
+        back = se3.compose(T_base_robot, CELL.T_robot_eih, preset, se3.invert(T_obj_t))
+        np.testing.assert_allclose(back, se3.compose(CELL.T_base_eth, T_eth_object), atol=1e-8)
 
 
 def test_the_arm_reaches_within_its_repeatability():
@@ -255,6 +257,13 @@ def test_a_trials_file_keeps_whole_records_only(tmp_path):
     with open(path, "a") as f:
         f.write('{"index": 2, "prod')  # the run stopped while writing
     assert read_records(path) == [{"index": 0}, {"index": 1}]
+    # Resumed: the cut line goes, and the trial written again starts a line of its own.
+    append_record(path, {"index": 2})
+    append_record(path, {"index": 3})
+    assert read_records(path) == [{"index": i} for i in range(4)]
+    (tmp_path / "cut.jsonl").write_text('{"index": 0, "pro')  # cut before any line ended
+    append_record(tmp_path / "cut.jsonl", {"index": 0})
+    assert read_records(tmp_path / "cut.jsonl") == [{"index": 0}]
 
 
 def test_an_out_folder_of_another_run_is_refused(tmp_path, capsys):

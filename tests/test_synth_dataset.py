@@ -276,6 +276,8 @@ def test_overrides_change_the_images_and_the_fingerprint(tmp_path):
     assert half.fingerprint() != base.fingerprint()
     with pytest.raises(ConfigError, match=r"camera\.scal: unknown key"):
         SynthSetup(CONFIG, ["camera.scal=0.5"])
+    with pytest.raises(ConfigError, match=r"camera\.scale: '\[1,' is not a YAML value"):
+        SynthSetup(CONFIG, ["camera.scale=[1,"])
     with pytest.raises(ConfigError, match=r"section\.key=value"):
         generate(CONFIG, tmp_path / "ds", 1, seed=1, progress=False, overrides=["camera"])
     assert not (tmp_path / "ds").exists()

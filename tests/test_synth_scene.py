@@ -80,6 +80,13 @@ def test_same_seed_and_index_give_the_same_scene():
         np.testing.assert_array_equal(sa.T_base_eth, sb.T_base_eth)
         assert [p.part.name for p in sa.scene.placed] == [p.part.name for p in sb.scene.placed]
         assert sa.sensor == sb.sensor
+        # The unit and every part where it was, as it looked.
+        assert (sa.T_base_object is None) == (sb.T_base_object is None)
+        if sa.T_base_object is not None:
+            np.testing.assert_array_equal(sa.T_base_object, sb.T_base_object)
+        for pa, pb in zip(sa.scene.placed, sb.scene.placed, strict=True):
+            np.testing.assert_array_equal(pa.T_world_part, pb.T_world_part)
+            assert pa.look == pb.look
     assert not np.array_equal(a.sample(1).T_base_eth, a.sample(2).T_base_eth)
 
 
