@@ -531,6 +531,8 @@ def refine_pose_views(
     search = float(search_px)
     if rounds is None:
         rounds = max(2, 1 + int(np.ceil(np.log2(max(search_px, 2.0) / 2.0))))
+    if rounds < 1:
+        raise ValueError(f"rounds must be at least 1, got {rounds}")
     for _ in range(rounds):
         problem = None
         for cam in cams:

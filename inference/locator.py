@@ -103,6 +103,8 @@ def as_grey(image: Any) -> np.ndarray:
         raise LocateInputError("the image is empty")
     if image.ndim == 3 and image.shape[2] == 1:
         image = image[..., 0]
+    if image.dtype not in (np.uint8, np.uint16, np.float32, np.float64):
+        raise LocateInputError(f"unsupported pixel type {image.dtype} (uint8, uint16, float)")
     if image.ndim == 3 and image.shape[2] in (3, 4):
         code = cv2.COLOR_BGR2GRAY if image.shape[2] == 3 else cv2.COLOR_BGRA2GRAY
         if image.dtype == np.float64:
@@ -113,11 +115,9 @@ def as_grey(image: Any) -> np.ndarray:
     if image.dtype in (np.uint8, np.uint16):  # one pass, as astype then / (bit for bit)
         full = np.float32(np.iinfo(image.dtype).max)
         return np.divide(image, full, dtype=np.float32)
-    if image.dtype in (np.float32, np.float64):
-        if not np.all(np.isfinite(image)) or image.min() < 0 or image.max() > 1:
-            raise LocateInputError("a float image must hold finite values in [0, 1]")
-        return image.astype(np.float32)
-    raise LocateInputError(f"unsupported pixel type {image.dtype} (uint8, uint16, float)")
+    if not np.all(np.isfinite(image)) or image.min() < 0 or image.max() > 1:
+        raise LocateInputError("a float image must hold finite values in [0, 1]")
+    return image.astype(np.float32)
 
 
 def image_camera(camera: Camera, width_px: int, height_px: int) -> Camera:
@@ -352,8 +352,10 @@ def outline_fit_problem(
 class Locator:
     """The locate pipeline for one cell (module docstring).
 
-    network: a callable (B, 1, H, W) float32 -> {"heatmaps", "offsets", "stride"}, such
-    as inference.network.OnnxNetwork or a PyTorch CornerNet; run on ``config.views``
+    network: a callable of a numpy (B, 1, H, W) float32 -> {"heatmaps", "offsets",
+    "stride"}, such as inference.network.OnnxNetwork or, for a PyTorch CornerNet,
+    train.evaluate.TorchRunner (its ``sigma_cells``, if it has one, decodes a network
+    without offsets); run on ``config.views``
     quarter-turned views of each image (inference.rotations) if more than one.
     """
 
@@ -383,7 +385,10 @@ class Locator:
         t2 = time.perf_counter()
         heat = np.asarray(out["heatmaps"])
         offsets = None if out["offsets"] is None else np.asarray(out["offsets"])
-        peaks = decode(heat, offsets, out["stride"], THRESHOLD, visibility=out.get("visibility"))
+        # A network without offsets is decoded with its targets' width, as evaluation does.
+        sigma = getattr(self.network, "sigma_cells", None)
+        vis = out.get("visibility")
+        peaks = decode(heat, offsets, out["stride"], THRESHOLD, sigma_cells=sigma, visibility=vis)
         r = np.array([ww / w, wh / h])
         uv = (peaks.uv_px[0] + 0.5) / r - 0.5
         t3 = time.perf_counter()

@@ -25,8 +25,10 @@ hold it well. The joint fit is also for the units no camera sees whole.
 The joint fit of the corners then starts the outline fit over every camera at once
 (inference.edges.refine_pose_views: the 6-DoF pose in the robot base against the top
 plate's outline in each image, each camera's part of it), as the one-camera pipeline
-refines its corners' pose; its checks are those of one camera, the turn among them
-(the one setting, LocateConfig.max_turn_sigma_deg, for every fit). A corner that no camera
+refines its corners' pose; its checks are the outline's of one camera, the turn among
+them (the one setting, LocateConfig.max_turn_sigma_deg, for every fit), and the tilt, but
+not the plate's size (size_tolerance_mm: the type is told, and each camera that sees the
+plate whole checks it in its own pipeline). A corner that no camera
 found gets the one camera's recheck (inference.locator, recheck_mm): the outline fitted
 again with more of the edges next to it left out (recheck_reach; a corner only some
 camera missed keeps the first fit's cut), and no targets where the plate's corners move
@@ -127,8 +129,9 @@ class MultiLocator:
     fit. config: inference.locator.LocateConfig, every camera's own pipeline's and the
     joint fit's (min_corners, corner_sigma_px, max_turn_sigma_deg, ...); agree_mm: how
     far one corner seen by two cameras may land apart on the plate's plane; max_rms_px:
-    the joint fit's largest reprojection rms (of the corners, also after the outline
-    fit); border_px: corners found nearer an image's border are not used
+    the corners' joint fit's reprojection rms allowed, PLANE_RMS_FACTOR times it (it
+    is flat on the belt; after the outline fit the rms is reported, not checked);
+    border_px: corners found nearer an image's border are not used
     (full-resolution pixels)."""
 
     def __init__(
@@ -264,7 +267,9 @@ class MultiLocator:
         for name, image in images.items():
             found = self.locators[name].corners(image)
             scale = found.r  # working / full resolution (the same for every camera)
-            margin = self.border_px * found.grey.shape[1] / found.camera.width_px
+            # border_px is in the full resolution's pixels; found.camera is at the image's.
+            full_width = self.locators[name].cell.guidance.width_px
+            margin = self.border_px * found.camera.width_px / full_width
             ok = found.found & found.camera.in_image(found.uv_px, margin)
             ideal = undistort_pixels(found.uv_px, found.camera.K, found.camera.dist)
             cams[name] = (found, ok, ideal)
@@ -502,8 +507,8 @@ def across_seam(cell: Cell, product: Product, T_base_object: np.ndarray) -> bool
 
 
 def border_clearance_px(found) -> float:
-    """How far (full-resolution pixels) the corners found (inference.locator.Found)
-    stay from their image's border, at the nearest."""
+    """How far (the image's pixels: found.camera is at its size) the corners found
+    (inference.locator.Found) stay from their image's border, at the nearest."""
     w, h = found.camera.width_px, found.camera.height_px
     uv = np.asarray(found.uv_px, float) + 0.5  # pixel centres at integers: edges at -0.5
     return float(np.min(np.concatenate([uv, [w, h] - uv], axis=1)))

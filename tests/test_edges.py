@@ -173,6 +173,8 @@ def test_no_outline_no_pose():
     blank = np.full((camera.height_px, camera.width_px), 0.4, np.float32)
     with pytest.raises(PoseError, match="outline"):
         refine_pose(blank, camera.K, camera.dist, PRODUCT, _centred_unit())
+    with pytest.raises(ValueError, match="rounds must be at least 1, got 0"):
+        refine_pose(blank, camera.K, camera.dist, PRODUCT, _centred_unit(), rounds=0)
 
 
 def test_an_edge_beyond_the_search_or_against_the_vote_is_not_found():

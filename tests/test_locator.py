@@ -81,6 +81,35 @@ def _blank(camera=WORK):
     return np.zeros((camera.height_px, camera.width_px), np.uint8)
 
 
+class GaussiansAt:
+    """A stride-4 network without offsets whose heatmaps are the training targets'
+    Gaussians (sigma_cells wide) at given working-resolution pixels, saturated at the
+    top as a sigmoid's output is (the peak's own cell flattened to 0.99)."""
+
+    stride, sigma_cells = 4, 1.5
+
+    def __init__(self, uv_px):
+        self.uv_px = uv_px
+
+    def __call__(self, x):
+        b, _, h, w = x.shape
+        rows, cols = np.mgrid[0 : h // 4, 0 : w // 4]
+        heat = np.empty((b, 4, h // 4, w // 4), np.float32)
+        for k, uv in enumerate(self.uv_px):
+            cx, cy = to_cells(np.asarray(uv, float), 4)
+            d2 = (cols - cx) ** 2 + (rows - cy) ** 2
+            heat[:, k] = np.minimum(1.08 * np.exp(-d2 / (2 * self.sigma_cells**2)), 0.99)
+        return {"heatmaps": heat, "offsets": None, "stride": 4}
+
+
+def test_a_network_without_offsets_is_decoded_with_its_targets_width():
+    # From the two neighbours and the known width the shift is exact; a parabola through
+    # the flattened top would not be. The corners 0.05-0.3 cell off their cells' centres.
+    uv = [(102.3, 77.9), (402.7, 78.5), (405.7, 301.7), (100.7, 302.7)]
+    found = Locator(CELL, GaussiansAt(uv)).corners(_blank(WORK))
+    np.testing.assert_allclose(found.uv_px, uv, atol=1e-3)
+
+
 def test_grey_conversion_of_the_accepted_formats():
     g = np.full((4, 6), 51, np.uint8)
     np.testing.assert_allclose(as_grey(g), 0.2, atol=1e-7)
@@ -95,6 +124,7 @@ def test_grey_conversion_of_the_accepted_formats():
         (np.zeros((0, 5), np.uint8), "empty"),
         (np.zeros((4, 6, 2), np.uint8), "grey, BGR or BGRA"),
         (np.zeros((4, 6), bool), "pixel type"),
+        (np.zeros((4, 6, 3), np.int32), "pixel type"),  # checked before the colour's
         (np.full((4, 6), 2.0), r"\[0, 1\]"),
         ([[0, 1]], "numpy array"),
     ]:

@@ -71,6 +71,21 @@ def test_a_unit_across_the_seam_is_one_whose_corners_lie_nearest_to_different_ca
     assert not across_seam(WIDE, PRODUCT, T_base_belt @ T_along)
 
 
+def test_the_border_margin_is_in_full_resolution_pixels_whatever_the_image_size():
+    from test_locator import PeaksAt
+
+    from inference.multiview import MultiLocator
+
+    # border_px 24 of the 2592 px sensor is 6 px of a 648 px image. TL 12 px from the
+    # left border is kept; 4 px from it, it is not (the other corners well inside).
+    inside = [(300.0, 200.0), (300.0, 400.0), (40.0, 400.0)]
+    for u, kept in ((12.0, True), (4.0, False)):
+        multi = MultiLocator(WIDE, PeaksAt([(u, 200.0), *inside]), border_px=24.0)
+        out = multi.locate({"guidance": np.zeros((486, 648), np.uint8)}, PRODUCT)
+        names = [c["name"] for c in out.corners["guidance"]]
+        assert names == (["TL", "TR", "BR", "BL"] if kept else ["TR", "BR", "BL"]), u
+
+
 def test_the_border_clearance_is_the_nearest_corners_distance_to_an_edge():
     from types import SimpleNamespace
 

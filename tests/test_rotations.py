@@ -82,6 +82,42 @@ def test_a_corner_one_view_finds_is_found_and_one_view_is_the_network_itself():
     assert decode(**_args(four)).found[0, 0] == np.True_
 
 
+class Recorder:
+    """A stride-4 'network' that keeps each image it is given; its heatmaps are the
+    image's largest pixel in each 4 x 4 block (turning with it, and symmetric under no
+    turn)."""
+
+    stride = 4
+
+    def __init__(self):
+        self.images = []
+
+    def __call__(self, x):
+        img = np.asarray(x)[0, 0].copy()
+        self.images.append(img)
+        h, w = img.shape
+        blocks = img.reshape(h // 4, 4, w // 4, 4).max(axis=(1, 3))
+        heat = np.repeat(blocks[None, None], 4, axis=1)
+        return {
+            "heatmaps": heat,
+            "offsets": np.zeros((1, 8, *heat.shape[2:]), np.float32),
+            "stride": 4,
+        }
+
+
+@pytest.mark.parametrize(("views", "turns"), [(1, [0]), (2, [0, 2]), (4, [0, 1, 2, 3])])
+def test_the_views_are_the_image_turned_by_the_documented_quarter_turns(views, turns):
+    image = np.random.default_rng(3).random((1, 1, 64, 96), dtype=np.float32)
+    net = Recorder()
+    out = RotationEnsemble(net, views)(image)
+    assert len(net.images) == len(turns)
+    for got, k in zip(net.images, turns, strict=True):
+        np.testing.assert_array_equal(got, np.rot90(image[0, 0], k))
+    # Each view's heatmaps turned back are the image's own: their maximum is too.
+    blocks = image[0, 0].reshape(16, 4, 24, 4).max(axis=(1, 3))
+    np.testing.assert_array_equal(np.asarray(out["heatmaps"])[0, 0], blocks)
+
+
 def test_an_ensemble_of_an_unknown_size_is_refused():
     with pytest.raises(ValueError, match="views must be one of"):
         RotationEnsemble(BlobFinder([], []), 3)
