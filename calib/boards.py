@@ -6,8 +6,10 @@ SPEC (lengths with their unit, mm or m):
     charuco:COLSxROWS:SQUARE:MARKER:DICT        squares: charuco:7x5:30mm:22mm:DICT_5X5_100
     circles:COLSxROWS:SPACING[:asymmetric]      circles:7x6:20mm, circles:4x11:20mm:asymmetric
 
-Board frame (OpenCV's): origin at the first point, x along a row (COLS points), y from
-row to row, z = 0 on the board, mm. A chessboard's first corner is the one with a white
+Board frame (OpenCV's): x along a row (COLS points), y from row to row, z = 0 on the
+board, mm; the origin at the first point, but for ChArUco at the board's corner
+(its first point one square in along x and y, OpenCV's). A chessboard's first corner is
+the one with a white
 square diagonally beyond it (OpenCV's detectors mostly agree, not always: detect()
 makes sure), so that a board whose counts of inner corners differ in parity (9x6) has
 one pose; a symmetric one (9x7, 8x6) cannot. An asymmetric circle grid's rows are offset by

@@ -96,7 +96,9 @@ def calibrate_intrinsics(
             break
         for n in outliers:
             views[n].used = False
-            views[n].reason = f"RMS {errors[n]:.2f} px, above {limit:.2f} px (3x the median)"
+            floor = f"the {MIN_OUTLIER_PX:g} px floor"
+            why = f"{OUTLIER_FACTOR:g}x the median" if limit > MIN_OUTLIER_PX else floor
+            views[n].reason = f"RMS {errors[n]:.2f} px, above {limit:.2f} px ({why})"
             del usable[n]
     return Intrinsics(
         np.asarray(K, float),

@@ -88,9 +88,9 @@ def tube(path_mm: np.ndarray, radius_mm: float, sections: int = 8) -> trimesh.Tr
 
 
 def rounded_slab(lo_mm, hi_mm, radius_mm: float) -> trimesh.Trimesh:
-    """The box [lo, hi] grown by radius_mm on every side except the top, which stays at
-    hi[2]: the convex hull of spheres at the corners of the box shrunk by the radius
-    vertically. Its flat top face is exactly [lo.x, hi.x] x [lo.y, hi.y] at z = hi.z."""
+    """The box [lo, hi] grown by radius_mm on its four sides, its top and bottom staying
+    at hi[2] and lo[2]: the convex hull of spheres at the corners of the box shrunk by
+    the radius vertically. Its flat top face is exactly [lo.x, hi.x] x [lo.y, hi.y] at z = hi.z."""
     lo, hi = np.asarray(lo_mm, float), np.asarray(hi_mm, float)
     r = float(radius_mm)
     if r <= 0:

@@ -1,8 +1,11 @@
 """The guidance camera's monochrome sensor, applied to a rendered colour image.
 
-Order as in a real camera: the lens blurs and vignettes the light, the sensor integrates
-it with an exposure, adds shot and read noise, and its response curve (gamma) maps the
-signal to 8-bit grey levels.
+The lens blurs and vignettes the image, the sensor integrates it with an exposure, its
+response curve (gamma) maps it to grey levels, and shot and read noise are added to
+those levels before they are rounded to 8 bits. The input is the renderer's colour,
+which pyrender gives gamma-encoded (1 / 2.2), not linear light: the blur, vignetting
+and exposure act on it as on light, an approximation, and the noise's variance is per
+grey level of the output, as a camera's is seen in its images.
 """
 
 from __future__ import annotations
@@ -12,7 +15,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-#: Relative sensitivity of a monochrome sensor to linear R, G, B (Rec. 601 luma weights).
+#: Relative sensitivity of a monochrome sensor to R, G, B (Rec. 601 luma weights).
 GREY_WEIGHTS = np.array([0.299, 0.587, 0.114], np.float32)
 
 
@@ -22,7 +25,7 @@ class SensorParams:
 
     exposure: gain on the signal (1: unchanged). gamma: response exponent, output =
     signal ** (1 / gamma). blur_sigma_px: Gaussian blur of the optics. noise_std: read
-    noise, grey levels. shot_noise: variance added per grey level of signal.
+    noise, grey levels. shot_noise: variance added per grey level of the output.
     vignetting: share of brightness lost at the image corners. motion_px: (du, dv) how
     far the scene moves across the image during the exposure (a unit on a running
     belt), centred on the exposure's middle; (0, 0) for a still scene.
@@ -87,7 +90,8 @@ def expose(
     window: tuple[int, int, int, int] | None = None,
     level_p99: float | None = None,
 ) -> np.ndarray:
-    """(H, W) float grey in [0, 1] (linear light) -> (H, W) uint8 camera image.
+    """(H, W) float grey in [0, 1] (the renderer's, module docstring) -> (H, W) uint8
+    camera image.
 
     For a window of a larger image: window (u0, v0, width_px, height_px) places ``grey``
     at (u0, v0) of an image of that size (vignetting), and level_p99 is the whole

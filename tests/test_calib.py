@@ -283,7 +283,7 @@ def test_intrinsics_from_rendered_views_recover_the_camera_and_set_aside_a_bad_v
     np.testing.assert_allclose(cal.K[fx_fy_cx_cy], K[fx_fy_cx_cy], rtol=0.005)  # 0.5 %
     assert cal.rms_px < 0.2
     by_name = {v.name: v for v in cal.views}
-    assert not by_name["view5"].used and "3x the median" in by_name["view5"].reason
+    assert not by_name["view5"].used and "(the 0.5 px floor)" in by_name["view5"].reason
     assert by_name["blank"].reason == "board not found" and by_name["view0"].used
     picture = coverage_image(detections, (640, 480))
     assert picture.shape == (480, 640, 3) and picture.std() > 10
