@@ -219,6 +219,27 @@ def test_view_from_the_inspection_camera_at_the_label_target(tmp_path, cell):
     assert view.colour.shape == (eih.height_px, eih.width_px, 3)
 
 
+def _ray_meets(triangles: np.ndarray, end: np.ndarray) -> bool:
+    """Whether the segment from the camera (the origin) to ``end`` (3,) meets any of
+    the triangles (T, 3, 3), all in the camera's frame (Moller-Trumbore)."""
+    length = float(np.linalg.norm(end))
+    d = end / length
+    a, e1, e2 = (
+        triangles[:, 0],
+        triangles[:, 1] - triangles[:, 0],
+        triangles[:, 2] - triangles[:, 0],
+    )
+    p = np.cross(d, e2)
+    det = np.einsum("ij,ij->i", e1, p)
+    ok = np.abs(det) > 1e-9
+    inv = 1.0 / np.where(ok, det, 1.0)
+    u = np.einsum("ij,ij->i", -a, p) * inv
+    q = np.cross(-a, e1)
+    v = (q @ d) * inv
+    t = np.einsum("ij,ij->i", e2, q) * inv
+    return bool(np.any(ok & (u >= 0) & (v >= 0) & (u + v <= 1) & (t > 0) & (t < length)))
+
+
 def test_hanging_cables_cross_a_corner_sight_line_below_the_camera(tmp_path):
     synth = Synthesizer(
         _setup(
@@ -239,10 +260,12 @@ def test_hanging_cables_cross_a_corner_sight_line_below_the_camera(tmp_path):
                     se3.compose(T_eth_base, p.T_world_part), p.part.mesh.vertices
                 )
                 assert xyz[:, 2].min() > 250.0  # well in front of the lens
-                # Its lowest point is over the unit's top plate, seen from the camera.
-                low = xyz[np.argmax(xyz[:, 2])]
-                uv = synth.camera.project(low[None])[0]
-                assert synth.camera.in_image(uv[None])[0]
+                # It hides one of the plate's corners: that corner's line of sight from
+                # the camera meets the cable on its way.
+                T_eth_object = se3.compose(T_eth_base, s.T_base_object)
+                corners = se3.transform_points(T_eth_object, s.product.top_plate_corners_mm)
+                triangles = xyz[p.part.mesh.faces]
+                assert sum(_ray_meets(triangles, c) for c in corners) == 1
     assert hanging >= 10
 
 
