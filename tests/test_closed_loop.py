@@ -20,7 +20,7 @@ from mixline.closed_loop import (
     target_error,
 )
 from mixline.config import load_catalogue
-from mixline.robot import reached_flange, repeatability_sigma_mm
+from mixline.robot import reached_flange
 
 CELL = Cell.load()
 CATALOGUE = load_catalogue()
@@ -123,8 +123,12 @@ def test_the_chain_closes_both_ways():
 def test_the_arm_reaches_within_its_repeatability():
     T = se3.make_T(se3.Rz(0.4), [500.0, 100.0, 300.0])
     rng = np.random.default_rng(0)
-    reached = np.array([reached_flange(T, 0.06, rng)[:3, 3] for _ in range(4000)])
-    np.testing.assert_allclose(reached.std(axis=0), repeatability_sigma_mm(0.06), rtol=0.05)
+    reached = np.array([reached_flange(T, 0.06, rng)[:3, 3] for _ in range(20000)])
+    # ISO 9283's RP, from the returns themselves: mean + 3 std of their distance to the
+    # mean pose is the 0.06 mm asked, and the spread is the same on every axis.
+    distance = np.linalg.norm(reached - reached.mean(axis=0), axis=1)
+    assert distance.mean() + 3 * distance.std() == pytest.approx(0.06, rel=0.02)
+    np.testing.assert_allclose(reached.std(axis=0), reached.std(axis=0).mean(), rtol=0.03)
     np.testing.assert_allclose(reached.mean(axis=0), T[:3, 3], atol=0.003)
     np.testing.assert_array_equal(reached_flange(T, 0.06, rng)[:3, :3], T[:3, :3])
 
