@@ -303,6 +303,46 @@ def turn_sigma_deg(fit: EdgeFit) -> float:
     return float(np.degrees(np.sqrt(np.max(np.diag(fit.cov_delta)[:3]))))
 
 
+def targets_with_sigma(
+    cell: Cell, product: Product, T_eth_object: np.ndarray, cov_delta: np.ndarray
+) -> list[dict]:
+    """Each of the product's targets (mixline.cell.product_targets) as JSON, with the
+    1-sigma of its flange pose (sigma_xyz_mm, sigma_rpy_deg) from cov_delta (6, 6), the
+    covariance of a perturbation of T_eth_object (4, 4) (inference.pose.perturb)."""
+    out = []
+    for sol, target in zip(
+        product_targets(cell, product, T_eth_object), product.targets, strict=True
+    ):
+        # The chain is T_base_eth @ T_eth_object @ T_object_robot: the last factor
+        # (the flange in the object's frame) does not depend on the pose.
+        T_object_robot = gripper_pose(
+            np.eye(4),
+            np.eye(4),
+            target.T_object_target.T,
+            target.T_eih_target.T,
+            cell.T_robot_eih,
+        )
+
+        def chain(T, T_object_robot=T_object_robot):
+            return cell.T_base_eth @ T @ T_object_robot
+
+        s_xyz, s_rpy = propagate(chain, T_eth_object, cov_delta)
+        out.append(
+            sol.to_json()
+            | {"sigma_xyz_mm": s_xyz.tolist(), "sigma_rpy_deg": np.degrees(s_rpy).tolist()}
+        )
+    return out
+
+
+def perturbation_in(R_a_b: np.ndarray, cov_delta_a: np.ndarray) -> np.ndarray:
+    """A pose's perturbation covariance (6, 6; inference.pose.perturb: rotation vector
+    and shift in the pose's parent frame a) with the parent frame b instead, b's axes
+    R_a_b (3, 3) in a: a turn w_a and a shift d_a are R_a_b^T w_a and R_a_b^T d_a in b."""
+    A = np.zeros((6, 6))
+    A[:3, :3] = A[3:, 3:] = np.asarray(R_a_b, float).T
+    return A @ cov_delta_a @ A.T
+
+
 def outline_fit_problem(
     fit: EdgeFit,
     corner_off_px: float,
@@ -750,26 +790,5 @@ class Locator:
         )  # fmt: skip
 
     def _targets(self, loc: Location, product: Product) -> None:
-        cell = self.cell
         cov = loc.poses[loc.pose_method].cov_delta
-        for sol, target in zip(
-            product_targets(cell, product, loc.T_eth_object), product.targets, strict=True
-        ):
-            # The chain is T_base_eth @ T_eth_object @ T_object_robot: the last factor
-            # (the flange in the object's frame) does not depend on the pose.
-            T_object_robot = gripper_pose(
-                np.eye(4),
-                np.eye(4),
-                target.T_object_target.T,
-                target.T_eih_target.T,
-                cell.T_robot_eih,
-            )
-
-            def chain(T, T_object_robot=T_object_robot):
-                return cell.T_base_eth @ T @ T_object_robot
-
-            s_xyz, s_rpy = propagate(chain, loc.T_eth_object, cov)
-            loc.targets.append(
-                sol.to_json()
-                | {"sigma_xyz_mm": s_xyz.tolist(), "sigma_rpy_deg": np.degrees(s_rpy).tolist()}
-            )
+        loc.targets.extend(targets_with_sigma(self.cell, product, loc.T_eth_object, cov))

@@ -51,7 +51,9 @@ from inference.locator import (
     Locator,
     corner_shift_mm,
     outline_fit_problem,
+    perturbation_in,
     recheck_problem,
+    targets_with_sigma,
     turn_sigma_deg,
 )
 from inference.pose import (
@@ -64,7 +66,7 @@ from inference.pose import (
 )
 from mixline import se3
 from mixline.camera import undistort_pixels
-from mixline.cell import Cell, product_targets
+from mixline.cell import Cell
 from mixline.config import CORNER_NAMES, Product
 
 #: How seam_accuracy renders its units (data_synth overrides): a unit in every image, at
@@ -89,6 +91,9 @@ class MultiLocation:
     product: str
     corners: dict[str, list[dict]] = field(default_factory=dict)
     T_base_object: np.ndarray | None = None
+    #: The joint fit's 1-sigma on the belt: {"xy_mm": (x, y) of the unit's origin,
+    #: "yaw_deg": its turn about the belt's normal}, from the outline fit; None for a
+    #: camera's own pipeline (its targets carry their sigma).
     sigma: dict | None = None
     reprojection_error_px: float | None = None
     outline: dict[str, int] | None = None
@@ -336,7 +341,7 @@ class MultiLocator:
             return out
         sigma_px = self.config.corner_sigma_px / scale
         try:
-            T, cov, rms = plane_pose_views(views, product.height_mm, sigma_px)
+            T, _, rms = plane_pose_views(views, product.height_mm, sigma_px)
         except PoseError as exc:
             out.reason = str(exc)
             return out
@@ -385,15 +390,21 @@ class MultiLocator:
                 out.reason = problem
                 return out
         out.located = True
-        out.T_base_object = fit.T_eth_object
+        out.T_base_object = fit.T_eth_object  # the fit's reference frame is the base
+        # Its uncertainty is the outline fit's (a perturbation of the pose in the base):
+        # on the belt's axes for sigma, in the guidance camera's for the targets, as one
+        # camera gives them.
+        R_base_belt = self.cell.T_base_belt[:3, :3]
+        on_belt = perturbation_in(R_base_belt, fit.cov_delta)
         out.sigma = {
-            "xy_mm": np.sqrt(np.diag(cov)[:2]).tolist(),
-            "yaw_deg": float(np.degrees(np.sqrt(cov[2, 2]))),
+            "xy_mm": np.sqrt(np.diag(on_belt)[3:5]).tolist(),
+            "yaw_deg": float(np.degrees(np.sqrt(on_belt[2, 2]))),
         }
         if missing:
             out.reason = f"from {len(seen)} corners ({', '.join(missing)} not found)"
         T_eth_object = se3.compose(se3.invert(self.cell.T_base_eth), out.T_base_object)
-        out.targets = [s.to_json() for s in product_targets(self.cell, product, T_eth_object)]
+        cov_eth = perturbation_in(self.cell.T_base_eth[:3, :3], fit.cov_delta)
+        out.targets = targets_with_sigma(self.cell, product, T_eth_object, cov_eth)
         out.timing_ms["total"] = 1000 * (time.perf_counter() - start)
         return out
 

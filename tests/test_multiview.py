@@ -71,6 +71,22 @@ def test_a_unit_across_the_seam_is_one_whose_corners_lie_nearest_to_different_ca
     assert not across_seam(WIDE, PRODUCT, T_base_belt @ T_along)
 
 
+def test_a_perturbation_moves_the_pose_alike_expressed_in_either_parent_frame():
+    from inference.locator import perturbation_in
+    from inference.pose import perturb
+
+    T_a_b = se3.make_T(se3.Rz(0.7) @ se3.Rx(2.1), [300.0, -40.0, 900.0])
+    T_b_obj = se3.make_T(se3.Ry(0.3), [10.0, 20.0, 1500.0])
+    delta_a = np.array([0.01, -0.02, 0.005, 1.5, -0.7, 2.0])
+    # As a covariance of one sample: delta_b is the row of A that perturbation_in uses.
+    cov_b = perturbation_in(T_a_b[:3, :3], np.outer(delta_a, delta_a))
+    delta_b = np.concatenate([T_a_b[:3, :3].T @ delta_a[:3], T_a_b[:3, :3].T @ delta_a[3:]])
+    np.testing.assert_allclose(cov_b, np.outer(delta_b, delta_b), atol=1e-12)
+    moved_in_a = perturb(se3.compose(T_a_b, T_b_obj), delta_a)
+    moved_in_b = se3.compose(T_a_b, perturb(T_b_obj, delta_b))
+    np.testing.assert_allclose(moved_in_a, moved_in_b, atol=1e-9)
+
+
 def test_the_border_margin_is_in_full_resolution_pixels_whatever_the_image_size():
     from test_locator import PeaksAt
 
@@ -179,6 +195,10 @@ def test_a_unit_across_the_seam_is_located_from_both_cameras(seam_unit):
     d_mm, a_rad = se3.pose_difference(joint.T_base_object, sample.T_base_object)
     assert d_mm < 1.5 and np.degrees(a_rad) < 0.2, (d_mm, np.degrees(a_rad))
     assert joint.targets and all("T_base_robot" in t for t in joint.targets)
+    # With their uncertainty, as one camera's targets carry theirs (from the outline fit).
+    for t in joint.targets:
+        assert 0 < max(t["sigma_xyz_mm"]) < 2.0 and 0 < max(t["sigma_rpy_deg"]) < 0.5, t
+    assert 0 < max(joint.sigma["xy_mm"]) < 2.0 and 0 < joint.sigma["yaw_deg"] < 0.5
     with pytest.raises(ValueError, match="no guidance camera"):
         multi.locate({"guidance_7": images["guidance"]}, sample.product)
     # A fit less sure of the plate's turn than asked is not trusted: no targets.
