@@ -128,7 +128,7 @@ def run_line(
                         )
                     record["update"] = update
                     record["arrived"], record["refused"], record["arrival_s"] = _await_arrivals(
-                        events, update, len(slots), timeout_s
+                        events, update, len(slots), timeout_s, controller
                     )
                 records.append(record)
                 if on_result:
@@ -142,6 +142,8 @@ def run_line(
                 try:
                     e = events.get(timeout=0.5)
                 except queue.Empty:
+                    if not controller.is_alive():
+                        break  # no summary is coming
                     continue
                 if e.get("event") == "summary":
                     summary = e
@@ -175,10 +177,11 @@ def _await_ready(events, controller, timeout_s: float = 60.0) -> None:
 
 
 def _await_arrivals(
-    events, update: int, n: int, timeout_s: float
+    events, update: int, n: int, timeout_s: float, controller
 ) -> tuple[list[str], list[dict], float]:
     """The targets of ``update`` the controller reached within timeout_s, those it
-    refused (with its reason), and the time until the last of them."""
+    refused (with its reason), and the time until the last of them; LinkError if the
+    controller dies meanwhile."""
     arrived: list[str] = []
     refused: list[dict] = []
     t0 = time.monotonic()
@@ -186,6 +189,8 @@ def _await_arrivals(
         try:
             e = events.get(timeout=0.05)
         except queue.Empty:
+            if not controller.is_alive():
+                raise LinkError(f"the controller died (exit code {controller.exitcode})") from None
             continue
         if e.get("update") != update:
             continue

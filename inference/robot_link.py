@@ -1,9 +1,10 @@
 """The exchange area between mixline and the robot controller, in shared memory.
 
 Recognition is slow and irregular; the controller runs on a fixed cycle. They meet in
-one block of ``multiprocessing.shared_memory``: one writer (the locate service)
-publishes each unit's gripper targets in one atomic update, and any number of readers
-(a controller's cycle) take the latest consistent copy without ever waiting. The
+one block of ``multiprocessing.shared_memory``: one writer (``mixline run-line``,
+inference.line) publishes each unit's gripper targets in one atomic update, and any
+number of readers (a controller's cycle) take the latest consistent copy without ever
+waiting. The
 writer also beats a heartbeat, so a reader can tell a live writer with nothing new
 from a dead one.
 
@@ -26,7 +27,7 @@ Header, 128 bytes:
 offset type    field
 ====== ======= ===================================================================
 0      8 s     magic ``b"MIXLINK\\0"``
-8      u32     version (1)
+8      u32     version (2)
 12     u32     slot_count: the capacity in targets
 16     u32     slot_size (256)
 20     u32     header_size (128)
@@ -133,8 +134,12 @@ def _seq_word(buf: memoryview) -> ctypes.c_uint64:
 
 def _check_platform() -> None:
     machine = platform.machine().lower()
-    if machine not in ("x86_64", "amd64", "i386", "i686"):
-        raise LinkError(f"the seqlock needs x86's store and load order; this CPU is {machine!r}")
+    # 64-bit x86 only: on 32-bit x86 the 8-byte counter is stored in two halves.
+    if machine not in ("x86_64", "amd64"):
+        raise LinkError(
+            f"the seqlock needs x86-64's store and load order and 8-byte stores; "
+            f"this CPU is {machine!r}"
+        )
 
 
 def _name(text: str, what: str) -> bytes:

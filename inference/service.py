@@ -67,8 +67,9 @@ MAX_BODY_BYTES = 32 * 1024 * 1024
 MAX_CAMERAS = 8
 #: Requests that may wait for the locator, per worker, beyond the one it runs.
 QUEUE = 4
-#: A body that takes longer than this to arrive is refused (408): a slow client must not
-#: hold a place in the queue.
+#: A body that takes longer than this to arrive is refused (408), and the place in the
+#: queue that its request holds while it arrives is given back: a slow client holds one
+#: for this long at most.
 BODY_TIMEOUT_S = 30.0
 #: Latency histogram's upper bounds, s.
 LATENCY_BUCKETS_S = (0.025, 0.05, 0.1, 0.25, 0.5, 1.0, 2.5, 5.0, 10.0)
@@ -367,6 +368,12 @@ def create_app(
     state: dict = {"service": None, "ready": False, "failed": None, "executor": None}
     metrics = Metrics()
     slots = {"taken": 0, "limit": 1 + queue}
+    # Taken on the event loop's thread, given back on the locate thread's: one lock.
+    slots_lock = threading.Lock()
+
+    def give_back(_job=None) -> None:
+        with slots_lock:
+            slots["taken"] -= 1
 
     def load() -> None:
         """In the locate thread: the service, then one locate on a blank image."""
@@ -476,9 +483,12 @@ def create_app(
         place in the queue held while it runs."""
         if not state["ready"]:
             raise ApiError(503, _not_ready(state))
-        if slots["taken"] >= slots["limit"]:
-            raise ApiError(503, f"busy: {slots['taken']} requests in hand; try again shortly")
-        slots["taken"] += 1
+        with slots_lock:
+            taken = slots["taken"]
+            if taken < slots["limit"]:
+                slots["taken"] += 1
+        if taken >= slots["limit"]:
+            raise ApiError(503, f"busy: {taken} requests in hand; try again shortly")
         job = None
         try:
             body = await reader(request)
@@ -486,11 +496,11 @@ def create_app(
             job = state["executor"].submit(getattr(service, method), body, *args)
             # The place is given back when the locate itself ends, even if this
             # request is cancelled meanwhile (the thread goes on with it).
-            job.add_done_callback(lambda _f: slots.__setitem__("taken", slots["taken"] - 1))
+            job.add_done_callback(give_back)
             out = await asyncio.wrap_future(job)
         finally:
             if job is None:
-                slots["taken"] -= 1
+                give_back()
         metrics.result(out["located"])
         return JSONResponse(json_safe(out))
 

@@ -20,6 +20,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from inference.locator import as_grey
 from mixline import se3
 from mixline.camera import Camera
 
@@ -213,8 +214,9 @@ def draw_plate(top: TopView, T_belt_object: np.ndarray, corners_mm: np.ndarray, 
 def located_top_view(cell, images: dict, product, T_base_object, mm_per_px: float = 3.0):
     """The belt from above for one unit of type ``product`` (mixline.config.Product)
     under several cameras: belt_top_view at its top plate's height, the images (by
-    camera name, grey, at any scale of their camera's field) brought to their camera's
-    resolution first, and the plate drawn green where T_base_object (4, 4) puts it
+    camera name, any image the locate pipeline takes: grey, BGR or BGRA, 8 or 16 bit,
+    at any scale of their camera's field) made 8-bit grey and brought to their
+    camera's resolution first, and the plate drawn green where T_base_object (4, 4) puts it
     (None: not located, nothing drawn). A TopView."""
     views = {v.name: v.camera for v in cell.views}
     full = {}
@@ -222,7 +224,8 @@ def located_top_view(cell, images: dict, product, T_base_object, mm_per_px: floa
         camera = views.get(name)
         if camera is None:
             raise ValueError(f"no guidance camera {name!r}; the cell has {list(views)}")
-        full[name] = cv2.resize(np.asarray(image), (camera.width_px, camera.height_px))
+        grey = np.rint(as_grey(image) * 255).astype(np.uint8)
+        full[name] = cv2.resize(grey, (camera.width_px, camera.height_px))
     top = belt_top_view(cell, full, product.height_mm, mm_per_px)
     if T_base_object is not None:
         T_belt_object = se3.compose(se3.invert(cell.T_base_belt), T_base_object)

@@ -778,19 +778,22 @@ def cmd_eval(args: argparse.Namespace) -> dict:
 IMAGE_SUFFIXES = {".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff"}
 
 
-def _image_paths(paths: list[Path]) -> list[Path]:
-    """Files as given; a folder gives its images (by suffix), sorted."""
+def _image_paths(paths: list[Path], option: str = "--image") -> list[Path]:
+    """Files as given; a folder gives its images (by suffix), sorted. UsageError names
+    ``option`` for a path that is neither."""
     out = []
     for p in paths:
         if p.is_dir():
             found = sorted(q for q in p.iterdir() if q.suffix.lower() in IMAGE_SUFFIXES)
             if not found:
-                raise UsageError(f"--image: no images ({', '.join(sorted(IMAGE_SUFFIXES))}) in {p}")
+                raise UsageError(
+                    f"{option}: no images ({', '.join(sorted(IMAGE_SUFFIXES))}) in {p}"
+                )
             out.extend(found)
         elif p.is_file():
             out.append(p)
         else:
-            raise UsageError(f"--image: no file or folder {p}")
+            raise UsageError(f"{option}: no file or folder {p}")
     return out
 
 
@@ -847,7 +850,7 @@ def cmd_locate(args: argparse.Namespace, cell: Cell, catalogue: Catalogue) -> li
 
 def _camera_paths(items: list[str], cell: Cell, default: str | None = None) -> dict[str, Path]:
     """--image's CAMERA=IMG items by guidance camera name (IMG alone: camera ``default``);
-    UsageError for a camera the cell has not, or one given twice."""
+    UsageError for a camera the cell has not, one given twice, or a file not there."""
     names = [v.name for v in cell.views]
     paths: dict[str, Path] = {}
     for item in items:
@@ -859,6 +862,9 @@ def _camera_paths(items: list[str], cell: Cell, default: str | None = None) -> d
         if name in paths:
             raise UsageError(f"--image: camera {name!r} given twice")
         paths[name] = Path(path)
+    for name, path in paths.items():
+        if not path.is_file():
+            raise UsageError(f"--image {name}={path}: no file {path}")
     return paths
 
 
@@ -1148,7 +1154,7 @@ def cmd_run_line(args: argparse.Namespace, cell: Cell, catalogue: Catalogue) -> 
             return {"located": False, "reason": f"{unit.name}: {exc}", "product": name}
 
     if args.images:
-        paths = _image_paths([args.images])
+        paths = _image_paths([args.images], "--images")
         units = (Unit(p.name, read_image(p)) for p in paths)
     else:
         units = rendered_units(args.render, args.seed)

@@ -292,6 +292,7 @@ def test_a_corner_no_camera_found_is_rechecked_across_the_cameras(seam_unit):
         (["guidance=a.png", "guidance_2=b.png"], "needs its type"),
         (["guidance_9=a.png", "--product", "compact-700"], "no guidance camera 'guidance_9'"),
         (["guidance=a.png", "guidance=b.png", "--product", "compact-700"], "given twice"),
+        (["guidance=a.png", "guidance_2=b.png", "--product", "compact-700"], "no file a.png"),
         (
             ["guidance=a.png", "guidance_2=b.png", "--product", "compact-700", "--overlay", "o"],
             "is a .png or .jpg",
@@ -305,6 +306,15 @@ def test_locating_from_several_cameras_refuses_bad_input_in_one_line(argv, messa
     assert main(["--cell", cell, "locate", "--image", *argv]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and message in err[0], err
+
+
+def test_the_top_view_of_an_image_not_there_is_refused_in_one_line(tmp_path, capsys):
+    from mixline.cli import main
+
+    argv = ["topview", "--image", str(tmp_path / "none.png"), "--out", str(tmp_path / "t.png")]
+    assert main(["--cell", str(CONFIG_DIR / "cell_wide.yaml"), *argv]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "none.png: no file" in err[0], err
 
 
 def test_the_seam_needs_two_cameras(capsys):

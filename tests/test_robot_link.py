@@ -105,6 +105,15 @@ def test_slots_come_only_from_a_located_result_and_its_reachable_targets():
     assert rl.slots_from_location(loc | {"located": False}) == []
 
 
+@pytest.mark.parametrize("machine", ["i686", "aarch64"])
+def test_a_cpu_without_x86_64s_whole_8_byte_stores_is_refused(machine, monkeypatch):
+    monkeypatch.setattr(rl.platform, "machine", lambda: machine)
+    with pytest.raises(LinkError, match=f"this CPU is '{machine}'"):
+        rl._check_platform()
+    monkeypatch.setattr(rl.platform, "machine", lambda: "x86_64")
+    rl._check_platform()
+
+
 def test_opening_what_is_not_a_link_is_refused(name):
     with pytest.raises(LinkError, match="is the writer running"):
         LinkReader(name)
@@ -234,6 +243,32 @@ def test_the_line_publishes_located_units_and_the_controller_reaches_their_targe
     assert summary["units"] == 3 and summary["located"] == 2
     assert summary["targets_published"] == 4 and summary["targets_arrived"] == 4
     assert summary["controller"]["cycles"] > 0 and summary["controller"]["refused"] == 0
+
+
+def test_the_line_stops_with_an_error_when_the_controller_dies_on_its_last_unit(name):
+    import multiprocessing
+    import signal
+
+    from inference.line import Unit, run_line
+    from mixline.cell import Cell
+
+    robot = Cell.load().robot
+
+    def locate(unit):  # the controller is killed while the unit is being located
+        for child in multiprocessing.active_children():
+            os.kill(child.pid, signal.SIGKILL)
+            child.join(5)
+        targets = [
+            {"name": s.target, "T_base_robot": s.T_base_robot.tolist(),
+             "joints_deg": np.degrees(s.joints_rad).tolist(), "reachable": True}
+            for s in _reachable_slots(robot, n=2)
+        ]  # fmt: skip
+        return {"located": True, "reason": "", "product": "p", "targets": targets}
+
+    t0 = time.monotonic()
+    with pytest.raises(LinkError, match=r"the controller died \(exit code -9\)"):
+        run_line([Unit("last", None)], locate, name, cycle_s=0.002, timeout_s=20)
+    assert time.monotonic() - t0 < 15  # not the arrivals' 20 s
 
 
 def test_a_publish_that_fails_leaves_the_area_whole_and_readable(name):

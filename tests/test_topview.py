@@ -132,3 +132,19 @@ def test_the_topview_command_merges_the_cameras_and_checks_them(tmp_path, capsys
     margin = np.array([[-150.0, 150.0]])  # the command's belt around the usable area
     assert cv2.imread(str(out)).shape[:2] == TopGrid(wide.usable_area_mm + margin, 4).shape
     assert main(["--cell", cell, "topview", "--image", f"guidance_5={out}", "--out", str(out)]) == 2
+
+
+def test_the_located_top_view_takes_colour_and_16_bit_images_as_their_grey():
+    from inference.topview import located_top_view
+    from mixline.config import CONFIG_DIR, load_catalogue
+
+    wide = Cell.load(CONFIG_DIR / "cell_wide.yaml")
+    product = load_catalogue().get("compact-700")
+    rng = np.random.default_rng(4)
+    grey = {v.name: rng.integers(0, 256, (486, 648), dtype=np.uint8) for v in wide.views}
+    want = located_top_view(wide, grey, product, None).picture
+    for kind in (
+        {n: cv2.merge([g, g, g]) for n, g in grey.items()},  # BGR
+        {n: g.astype(np.uint16) * 257 for n, g in grey.items()},  # 16 bit, full scale
+    ):
+        np.testing.assert_array_equal(located_top_view(wide, kind, product, None).picture, want)
