@@ -3,7 +3,7 @@
 import numpy as np
 import torch
 
-from train.augment import augment, hflip
+from train.augment import augment, hflip, transform_keypoints
 from train.config import AugmentConfig
 
 KP = torch.tensor([[[30.0, 20.0, 2], [100.0, 25.0, 2], [95.0, 70.0, 2], [35.0, 75.0, 2]]])
@@ -106,3 +106,15 @@ def test_flip_mirrors_and_swaps_left_and_right_names():
     assert kp2[0, 0, 0] == (w - 1) - KP[0, 1, 0] and kp2[0, 0, 1] == KP[0, 1, 1]
     assert kp2[0, 3, 0] == (w - 1) - KP[0, 2, 0]
     np.testing.assert_allclose(_centroid(out), kp2[0, 0, :2].numpy(), atol=1e-6)
+
+
+def test_a_corner_moved_out_of_the_image_is_no_longer_visible():
+    # A shift of 40 px left: TL and BL (u 30 and 35) leave the 128 px wide image, as
+    # coordinates (0, 0) and visibility 0; TR stays seen, BR stays hidden (1).
+    kp = KP.clone()
+    kp[0, 2, 2] = 1
+    shift = torch.tensor([[[1.0, 0.0, -40.0], [0.0, 1.0, 0.0]]], dtype=torch.float64)
+    out = transform_keypoints(kp, shift, width=128, height=96)
+    assert out[0, :, 2].tolist() == [0, 2, 1, 0]
+    assert out[0, 0, :2].tolist() == [0, 0] and out[0, 3, :2].tolist() == [0, 0]
+    assert out[0, 1, :2].tolist() == [60.0, 25.0] and out[0, 2, :2].tolist() == [55.0, 70.0]

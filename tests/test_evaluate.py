@@ -54,9 +54,9 @@ class Planted:
             for k, uv in enumerate(self.planted[self.seen + j]):
                 if uv is None:
                     continue
-                xy = to_cells(np.asarray(uv, float), 4)
+                xy = to_cells(np.asarray(uv[:2], float), 4)
                 c = np.floor(xy + 0.5).astype(int)
-                heat[j, k, c[1], c[0]] = 0.95
+                heat[j, k, c[1], c[0]] = uv[2] if len(uv) == 3 else 0.95  # (u, v[, score])
                 off[j, 2 * k : 2 * k + 2, c[1], c[0]] = xy - c
                 if vis is not None:
                     vis[j, k, c[1], c[0]] = self.visibility[self.seen + j][k]
@@ -88,6 +88,28 @@ def test_evaluate_counts_misses_false_corners_and_false_positives(tmp_path):
     assert r["mean_error_px"] == pytest.approx(0.2 / 6, abs=1e-4)
     # Whatever the score, the top peaks: image 0's BL peak sits at the fill's argmax.
     assert r["top_peak"]["pckm"]["0.005"] == pytest.approx(6 / 7)
+
+
+def test_the_top_peaks_count_a_corner_scored_under_the_threshold(tmp_path):
+    data = CocoCorners(_folder(tmp_path, [(0, KP0)], n_images=1))
+    planted = [[(10.0, 10.0), (50.0, 10.0), (50.0, 38.0), (10.0, 38.0, 0.6)]]  # BL weak
+    r = evaluate(Planted(planted), data)
+    assert r["miss_rate"] == pytest.approx(1 / 4)  # 0.6: not found
+    assert r["pckm"]["0.005"] == pytest.approx(3 / 4)
+    assert r["top_peak"]["pckm"]["0.005"] == 1.0  # but its peak is where BL is
+
+
+def test_a_checkpoint_without_its_targets_width_is_refused_naming_it(tmp_path):
+    import torch
+
+    from models.corner_net import build_model
+    from train.evaluate import TorchRunner
+
+    path = tmp_path / "foreign.pt"
+    config = {"model": {"name": "fast", "width": 8}}
+    torch.save({"model": build_model("fast", width=8).state_dict(), "config": config}, path)
+    with pytest.raises(ValueError, match=r"foreign\.pt: its config has no target\.sigma_cells"):
+        TorchRunner.load(path)
 
 
 def test_sets_pooled_count_every_image_once(tmp_path):
@@ -168,6 +190,16 @@ def test_reader_refuses_other_keypoints(tmp_path, names, match):
 
 def test_reader_refuses_broken_annotations(tmp_path):
     folder = _folder(tmp_path, [(0, KP0)], n_images=1)
+    good = (folder / "annotations.json").read_bytes()
+    (folder / "annotations.json").write_bytes(b"\xff\xfe" + good)  # not UTF-8
+    with pytest.raises(DataError, match=r"cannot read .*annotations\.json"):
+        CocoCorners(folder)
+    coco = json.loads(good)
+    coco["categories"][0]["keypoints"] = {n: i for i, n in enumerate(NAMES)}  # not a list
+    (folder / "annotations.json").write_text(json.dumps(coco))
+    with pytest.raises(DataError, match="must be named"):
+        CocoCorners(folder)
+    (folder / "annotations.json").write_bytes(good)
     coco = json.loads((folder / "annotations.json").read_text())
     coco["annotations"][0]["keypoints"] = [1, 2, 3]
     (folder / "annotations.json").write_text(json.dumps(coco))

@@ -27,3 +27,15 @@ def test_pck_and_ap_count_visible_corners_only():
     assert m["pckm"]["0.005"] == pytest.approx(5 / 7)
     assert m["pckm"]["0.01"] == pytest.approx(6 / 7)
     assert m["ap"]["0.01"] == pytest.approx(0.5) and m["ap"]["0.005"] == 0.0
+
+
+def test_a_corner_exactly_at_the_threshold_fails_it():
+    # cell.md's eq. 6-7: within T when the error is under T x ref, strictly.
+    kp = np.zeros((1, 4, 3))
+    kp[..., 2] = 2
+    kp[0, 1, :2] = [300, 400]  # TR, BL at the origin: ref = 500 px
+    pred = kp[..., :2].copy()
+    pred[0, 0] += [2.5, 0.0]  # 0.005 x 500 exactly
+    m = pck_ap(corner_errors(pred, np.ones((1, 4), bool), kp), reference_lengths(kp))
+    assert m["pckm"]["0.005"] == pytest.approx(3 / 4) and m["ap"]["0.005"] == 0.0
+    assert m["pckm"]["0.01"] == 1.0

@@ -44,7 +44,7 @@ class CocoCorners(Dataset):
         path = self.root / "annotations.json"
         try:
             coco = json.loads(path.read_text())
-        except (OSError, json.JSONDecodeError) as exc:
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
             raise DataError(f"cannot read {path}: {exc}") from None
         try:
             self._read(coco, path, pixel_origin)
@@ -64,7 +64,7 @@ class CocoCorners(Dataset):
             )
         category = coco["categories"][0]
         names = category["keypoints"]
-        if sorted(names) != sorted(KEYPOINTS):
+        if not isinstance(names, list) or sorted(names) != sorted(KEYPOINTS):
             raise DataError(
                 f"{path}: the keypoints must be named {KEYPOINTS} (any order), got {names}"
             )

@@ -81,7 +81,9 @@ def evaluate(
         "n_images": int(n),
         "loss": float(np.mean(losses)) if losses else None,
         **figures(per_image, has_head),
-        "ms_per_image": _latency_ms(model, dataset, min(timed_images, n)) if timed_images else None,
+        "ms_per_image": (
+            _latency_ms(model, dataset, min(timed_images, n), sigma_cells) if timed_images else None
+        ),
         "has_head": has_head,
         **per_image,
     }
@@ -157,13 +159,14 @@ def _visibility_figures(called_hidden, found, visible, hidden) -> dict:
     }
 
 
-def _latency_ms(model, dataset: CocoCorners, n: int) -> float:
-    """Median ms per image, batch 1, network and decoding, after two warm-up runs."""
+def _latency_ms(model, dataset: CocoCorners, n: int, sigma_cells: float | None = None) -> float:
+    """Median ms per image, batch 1, network and decoding (as evaluate's, sigma_cells
+    included), after two warm-up runs."""
     times = []
     for i in range(n + 2):
         image = dataset[i % n][0][None]
         t0 = time.perf_counter()
-        predict(model, image)
+        predict(model, image, sigma_cells)
         times.append(time.perf_counter() - t0)
     return 1000.0 * float(np.median(times[2:]))
 
@@ -181,7 +184,11 @@ class TorchRunner:
     def load(cls, path: Path | str) -> TorchRunner:
         """A checkpoint (train/train.py's); its resolved config as .config."""
         model, config = load_checkpoint(path)
-        runner = cls(model, config["target"]["sigma_cells"])
+        target = config.get("target")
+        sigma = target.get("sigma_cells") if isinstance(target, dict) else None
+        if sigma is None:
+            raise ValueError(f"{path}: its config has no target.sigma_cells (not train.py's?)")
+        runner = cls(model, sigma)
         runner.config = config
         return runner
 
