@@ -120,6 +120,11 @@ def as_grey(image: Any) -> np.ndarray:
     return image.astype(np.float32)
 
 
+def as_grey_u8(image: Any) -> np.ndarray:
+    """Any accepted image (as_grey) -> (H, W) uint8 grey, for pictures."""
+    return (as_grey(image) * 255).round().astype(np.uint8)
+
+
 def image_camera(camera: Camera, width_px: int, height_px: int) -> Camera:
     """The calibrated camera at the image's size: the same field at scale width / width."""
     if width_px < MIN_WIDTH_PX:

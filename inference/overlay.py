@@ -12,7 +12,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from inference.locator import Location, as_grey, image_camera
+from inference.locator import Location, as_grey_u8, image_camera
 from mixline import se3
 from mixline.config import CORNER_NAMES, Product
 
@@ -24,7 +24,7 @@ AXIS_MM = 200.0
 def draw_location(image: np.ndarray, loc: Location, camera_full, product: Product) -> np.ndarray:
     """(H, W, 3) uint8 BGR: ``image`` (any format Locator takes) with ``loc`` drawn on.
     camera_full: the guidance camera as calibrated (mixline.camera.Camera)."""
-    grey = (as_grey(image) * 255).round().astype(np.uint8)
+    grey = as_grey_u8(image)
     h, w = grey.shape
     camera = image_camera(camera_full, w, h)
     out = cv2.cvtColor(grey, cv2.COLOR_GRAY2BGR)

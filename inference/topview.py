@@ -20,7 +20,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from inference.locator import as_grey
+from inference.locator import as_grey_u8
 from mixline import se3
 from mixline.camera import Camera
 
@@ -224,8 +224,7 @@ def located_top_view(cell, images: dict, product, T_base_object, mm_per_px: floa
         camera = views.get(name)
         if camera is None:
             raise ValueError(f"no guidance camera {name!r}; the cell has {list(views)}")
-        grey = np.rint(as_grey(image) * 255).astype(np.uint8)
-        full[name] = cv2.resize(grey, (camera.width_px, camera.height_px))
+        full[name] = cv2.resize(as_grey_u8(image), (camera.width_px, camera.height_px))
     top = belt_top_view(cell, full, product.height_mm, mm_per_px)
     if T_base_object is not None:
         T_belt_object = se3.compose(se3.invert(cell.T_base_belt), T_base_object)
