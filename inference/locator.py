@@ -339,15 +339,6 @@ def targets_with_sigma(
     return out
 
 
-def perturbation_in(R_a_b: np.ndarray, cov_delta_a: np.ndarray) -> np.ndarray:
-    """A pose's perturbation covariance (6, 6; inference.pose.perturb: rotation vector
-    and shift in the pose's parent frame a) with the parent frame b instead, b's axes
-    R_a_b (3, 3) in a: a turn w_a and a shift d_a are R_a_b^T w_a and R_a_b^T d_a in b."""
-    A = np.zeros((6, 6))
-    A[:3, :3] = A[3:, 3:] = np.asarray(R_a_b, float).T
-    return A @ cov_delta_a @ A.T
-
-
 def outline_fit_problem(
     fit: EdgeFit,
     corner_off_px: float,

@@ -51,7 +51,6 @@ from inference.locator import (
     Locator,
     corner_shift_mm,
     outline_fit_problem,
-    perturbation_in,
     recheck_problem,
     targets_with_sigma,
     turn_sigma_deg,
@@ -59,6 +58,7 @@ from inference.locator import (
 from inference.pose import (
     CornerView,
     PoseError,
+    perturbation_in,
     plane_pose_views,
     project,
     rays_on_plane,

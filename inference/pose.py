@@ -69,6 +69,15 @@ def perturb(T: np.ndarray, delta: np.ndarray) -> np.ndarray:
     return out
 
 
+def perturbation_in(R_a_b: np.ndarray, cov_delta_a: np.ndarray) -> np.ndarray:
+    """A pose's perturbation covariance (6, 6; perturb's: rotation vector
+    and shift in the pose's parent frame a) with the parent frame b instead, b's axes
+    R_a_b (3, 3) in a: a turn w_a and a shift d_a are R_a_b^T w_a and R_a_b^T d_a in b."""
+    A = np.zeros((6, 6))
+    A[:3, :3] = A[3:, 3:] = np.asarray(R_a_b, float).T
+    return A @ cov_delta_a @ A.T
+
+
 def project(T_eth_object: np.ndarray, xyz_object_mm: np.ndarray, K: np.ndarray) -> np.ndarray:
     """Object points (N, 3), mm -> ideal (undistorted) pixels (N, 2) through K (3, 3)."""
     p = se3.transform_points(T_eth_object, xyz_object_mm)

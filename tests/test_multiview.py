@@ -72,8 +72,7 @@ def test_a_unit_across_the_seam_is_one_whose_corners_lie_nearest_to_different_ca
 
 
 def test_a_perturbation_moves_the_pose_alike_expressed_in_either_parent_frame():
-    from inference.locator import perturbation_in
-    from inference.pose import perturb
+    from inference.pose import perturb, perturbation_in
 
     T_a_b = se3.make_T(se3.Rz(0.7) @ se3.Rx(2.1), [300.0, -40.0, 900.0])
     T_b_obj = se3.make_T(se3.Ry(0.3), [10.0, 20.0, 1500.0])
