@@ -166,6 +166,15 @@ def _reachable_slots(robot, n=3):
     return out
 
 
+def _reachable_targets(robot) -> list[dict]:
+    """Two reachable targets as the locate JSON gives them (the slots' poses and joints)."""
+    return [
+        {"name": s.target, "T_base_robot": s.T_base_robot.tolist(),
+         "joints_deg": np.degrees(s.joints_rad).tolist(), "reachable": True}
+        for s in _reachable_slots(robot, n=2)
+    ]  # fmt: skip
+
+
 def test_the_simulated_controller_visits_each_new_target_in_order(name):
     from inference.robot_sim import RobotSim
     from mixline.cell import Cell
@@ -226,11 +235,7 @@ def test_the_line_publishes_located_units_and_the_controller_reaches_their_targe
     def locate(unit):
         if unit.name == "empty":
             return {"located": False, "reason": "no unit", "product": None, "targets": []}
-        targets = [
-            {"name": s.target, "T_base_robot": s.T_base_robot.tolist(),
-             "joints_deg": np.degrees(s.joints_rad).tolist(), "reachable": True}
-            for s in _reachable_slots(robot, n=2)
-        ]  # fmt: skip
+        targets = _reachable_targets(robot)
         targets.append({"name": "far", "T_base_robot": np.eye(4).tolist(), "joints_deg": None,
                         "reachable": False})  # fmt: skip
         return {"located": True, "reason": "", "product": "p", "targets": targets}
@@ -258,11 +263,7 @@ def test_the_line_stops_with_an_error_when_the_controller_dies_on_its_last_unit(
         for child in multiprocessing.active_children():
             os.kill(child.pid, signal.SIGKILL)
             child.join(5)
-        targets = [
-            {"name": s.target, "T_base_robot": s.T_base_robot.tolist(),
-             "joints_deg": np.degrees(s.joints_rad).tolist(), "reachable": True}
-            for s in _reachable_slots(robot, n=2)
-        ]  # fmt: skip
+        targets = _reachable_targets(robot)
         return {"located": True, "reason": "", "product": "p", "targets": targets}
 
     t0 = time.monotonic()
