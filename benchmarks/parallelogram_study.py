@@ -1,0 +1,159 @@
+"""The plate's parallelogram: a corner placed off, completed from the other three (a
+study: it prints and writes JSON, never asserts; its rule: docs/parallelogram/RULE.md).
+
+    .venv/bin/python benchmarks/parallelogram_study.py --data data/test130 ... \\
+        [--model models/reference/model.pt] [--cell configs/cell.yaml] [--json OUT.json]
+
+The guidance camera looks straight down on plates tilted by a degree at most, so with the
+lens distortion taken out a plate's four corners are nearly a parallelogram:
+TL + BR = TR + BL. Where all four are found and they are not (the residual's length is
+``TAU`` or more of |BL - TR|), the corner with the lowest score is replaced by its
+completion from the other three (its neighbours' sum minus the opposite corner), put
+back through the lens. The network runs once per view; the results with one view (the
+unturned one) and with four (inference.rotations) are each scored as `mixline eval`
+scores them (train.evaluate.figures), without and with the completion.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+from inference.decode import THRESHOLD, decode  # noqa: E402
+from inference.locator import image_camera  # noqa: E402
+from inference.rotations import RotationEnsemble  # noqa: E402
+from mixline.camera import Camera, project_points, undistort_pixels  # noqa: E402
+from mixline.config import load_cell  # noqa: E402
+from models.corner_net import pad_to  # noqa: E402
+from train.data import CocoCorners, collate  # noqa: E402
+from train.evaluate import figures, load_runner  # noqa: E402
+
+TAU = 0.012  # chosen on seeds 120-127 (the rule)
+
+
+def distort_pixels(uv_px: np.ndarray, camera: Camera) -> np.ndarray:
+    """Ideal pixels (N, 2) of ``camera``'s K -> the pixels (N, 2) its lens puts them at
+    (undistort_pixels' inverse)."""
+    uv = np.asarray(uv_px, float).reshape(-1, 2)
+    K = camera.K
+    y = (uv[:, 1] - K[1, 2]) / K[1, 1]
+    x = (uv[:, 0] - K[0, 2] - K[0, 1] * y) / K[0, 0]
+    return project_points(np.c_[x, y, np.ones(len(uv))], K, camera.dist)
+
+
+def completions(uv: np.ndarray) -> np.ndarray:
+    """Corners (N, 4, 2) in cell.md's order TL, TR, BR, BL -> (N, 4, 2): each corner as
+    the parallelogram of the other three puts it (its two neighbours' sum minus the
+    opposite corner)."""
+    return np.stack(
+        [uv[:, (k + 1) % 4] + uv[:, (k + 3) % 4] - uv[:, (k + 2) % 4] for k in range(4)], 1
+    )
+
+
+def residuals(uv: np.ndarray) -> np.ndarray:
+    """Corners (N, 4, 2) -> (N,) |TL + BR - TR - BL| / |BL - TR|: 0 for a parallelogram."""
+    gap = uv[:, 0] + uv[:, 2] - uv[:, 1] - uv[:, 3]
+    return np.linalg.norm(gap, axis=1) / np.linalg.norm(uv[:, 3] - uv[:, 1], axis=1)
+
+
+def complete(
+    uv_px: np.ndarray, found: np.ndarray, score: np.ndarray, camera: Camera, tau: float = TAU
+) -> tuple[np.ndarray, np.ndarray]:
+    """Decoded corners (N, 4, 2) distorted pixels, found and score (N, 4) -> (the corners
+    with the completion applied, (N,) bool: the images changed)."""
+    ideal = undistort_pixels(uv_px.reshape(-1, 2), camera.K, camera.dist).reshape(uv_px.shape)
+    changed = found.all(axis=1) & (residuals(ideal) >= tau)
+    out = uv_px.copy()
+    filled = completions(ideal)
+    for i in np.nonzero(changed)[0]:
+        k = int(np.argmin(score[i]))
+        out[i, k] = distort_pixels(filled[i, k][None], camera)[0]
+    return out, changed
+
+
+def summary(result: dict, missed: int, changed: int) -> dict:
+    n, c = result["n_scored_images"], result["n_scored_corners"]
+    return {
+        "n_scored_images": n,
+        "n_scored_corners": c,
+        "pckm_0.01": result["pckm"]["0.01"],
+        "corners_off_0.01": round((1 - result["pckm"]["0.01"]) * c),
+        "ap_0.01": result["ap"]["0.01"],
+        "images_failing_0.01": round((1 - result["ap"]["0.01"]) * n),
+        "ap_0.02": result["ap"]["0.02"],
+        "images_failing_0.02": round((1 - result["ap"]["0.02"]) * n),
+        "median_error_px": result["median_error_px"],
+        "missed_corners": missed,
+        "false_positive_rate": result["false_positive_rate"],
+        "images_changed": changed,
+    }
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--data", type=Path, nargs="+", required=True)
+    ap.add_argument("--model", type=Path, default=ROOT / "models/reference/model.pt")
+    ap.add_argument("--cell", type=Path, default=ROOT / "configs/cell.yaml")
+    ap.add_argument("--json", type=Path)
+    ap.add_argument("--threads", type=int, default=2)
+    args = ap.parse_args()
+    torch.set_num_threads(args.threads)
+    net = load_runner(args.model)
+    views = {"views1": net, "views4": RotationEnsemble(net, 4)}
+    guidance = load_cell(args.cell).cameras.guidance.camera()
+    per = {v: {k: [] for k in ("pred_uv", "found", "score", "seen")} for v in views}
+    keypoints, has_unit, sizes = [], [], set()
+    for path in args.data:
+        t0 = time.perf_counter()
+        data = CocoCorners(path)
+        sizes.add(data.image_size)
+        for start in range(0, len(data), 8):
+            images, _ = collate([data[i] for i in range(start, min(start + 8, len(data)))])
+            for name, model in views.items():
+                out = model(pad_to(images))
+                offsets = None if out["offsets"] is None else np.asarray(out["offsets"])
+                vis = None if out.get("visibility") is None else np.asarray(out["visibility"])
+                heat = np.asarray(out["heatmaps"])
+                p = decode(heat, offsets, out["stride"], THRESHOLD, net.sigma_cells, vis)
+                for key, value in (
+                    ("pred_uv", p.uv_px),
+                    ("found", p.found),
+                    ("score", p.score),
+                    ("seen", p.seen),
+                ):
+                    per[name][key].append(value)
+        keypoints.append(data.keypoints)
+        has_unit.append(data.has_unit)
+        print(f"{path}: {time.perf_counter() - t0:.0f} s", flush=True)
+    keypoints, has_unit = np.concatenate(keypoints), np.concatenate(has_unit)
+    if len(sizes) != 1:
+        raise SystemExit(f"the sets have several image sizes: {sorted(sizes)}")
+    camera = image_camera(guidance, *sizes.pop())
+    out = {"model": str(args.model), "data": [str(d) for d in args.data], "tau": TAU}
+    for name in views:
+        arrays = {k: np.concatenate(v) for k, v in per[name].items()}
+        base = {**arrays, "keypoints": keypoints, "has_unit": has_unit}
+        fixed, changed = complete(arrays["pred_uv"], arrays["found"], arrays["score"], camera)
+        for label, uv, n_changed in (
+            ("as_decoded", arrays["pred_uv"], 0),
+            ("completed", fixed, int(changed.sum())),
+        ):
+            result = figures({**base, "pred_uv": uv}, has_head=False)
+            missed = int(((keypoints[..., 2] == 2) & ~arrays["found"]).sum())
+            out[f"{name}_{label}"] = summary(result, missed, n_changed)
+            print(f"{name} {label}: {json.dumps(out[f'{name}_{label}'])}", flush=True)
+    if args.json:
+        args.json.write_text(json.dumps(out, indent=1) + "\n")
+
+
+if __name__ == "__main__":
+    main()
