@@ -89,8 +89,13 @@ class Reading:
         return merge(outs) if self.which is None else outs[self.which]
 
 
-def summary(result: dict) -> dict:
+def summary(result: dict, **extra) -> dict:
+    """evaluate()'s figures as counts beside the shares: corners off PCKm(0.01), images
+    failing AP(0.01) and AP(0.02), then ``extra`` (by default the miss and
+    false-positive rates)."""
     n, c = result["n_scored_images"], result["n_scored_corners"]
+    if not extra:
+        extra = {k: result[k] for k in ("miss_rate", "false_positive_rate")}
     return {
         "n_scored_images": n,
         "n_scored_corners": c,
@@ -101,8 +106,7 @@ def summary(result: dict) -> dict:
         "ap_0.02": result["ap"]["0.02"],
         "images_failing_0.02": round((1 - result["ap"]["0.02"]) * n),
         "median_error_px": result["median_error_px"],
-        "miss_rate": result["miss_rate"],
-        "false_positive_rate": result["false_positive_rate"],
+        **extra,
     }
 
 

@@ -27,6 +27,9 @@ import torch
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "benchmarks"))
+
+from ensemble_eval import summary  # noqa: E402
 
 from inference.decode import THRESHOLD, decode  # noqa: E402
 from inference.locator import image_camera  # noqa: E402
@@ -80,24 +83,6 @@ def complete(
     return out, changed
 
 
-def summary(result: dict, missed: int, changed: int) -> dict:
-    n, c = result["n_scored_images"], result["n_scored_corners"]
-    return {
-        "n_scored_images": n,
-        "n_scored_corners": c,
-        "pckm_0.01": result["pckm"]["0.01"],
-        "corners_off_0.01": round((1 - result["pckm"]["0.01"]) * c),
-        "ap_0.01": result["ap"]["0.01"],
-        "images_failing_0.01": round((1 - result["ap"]["0.01"]) * n),
-        "ap_0.02": result["ap"]["0.02"],
-        "images_failing_0.02": round((1 - result["ap"]["0.02"]) * n),
-        "median_error_px": result["median_error_px"],
-        "missed_corners": missed,
-        "false_positive_rate": result["false_positive_rate"],
-        "images_changed": changed,
-    }
-
-
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--data", type=Path, nargs="+", required=True)
@@ -149,7 +134,12 @@ def main() -> None:
         ):
             result = figures({**base, "pred_uv": uv}, has_head=False)
             missed = int(((keypoints[..., 2] == 2) & ~arrays["found"]).sum())
-            out[f"{name}_{label}"] = summary(result, missed, n_changed)
+            out[f"{name}_{label}"] = summary(
+                result,
+                missed_corners=missed,
+                false_positive_rate=result["false_positive_rate"],
+                images_changed=n_changed,
+            )
             print(f"{name} {label}: {json.dumps(out[f'{name}_{label}'])}", flush=True)
     if args.json:
         args.json.write_text(json.dumps(out, indent=1) + "\n")
