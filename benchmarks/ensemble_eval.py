@@ -124,10 +124,11 @@ def main() -> None:
     out = {"models": [str(p) for p in args.models], "results": {n: {} for n in names}}
     per_set = {n: [] for n in names}
     fails = {n: [] for n in names}
+    networks = [load_runner(p) for p in args.models]
     for path in args.data:
         t0 = time.perf_counter()
         data = CocoCorners(path)
-        shared = Shared([load_runner(p) for p in args.models])
+        shared = Shared(networks)  # a cache per set
         for which, name in zip([0, 1, None], names, strict=True):
             r = evaluate(Reading(shared, which), data)
             per_set[name].append(r)
@@ -148,7 +149,7 @@ def main() -> None:
         print(f"pooled {name}: {json.dumps(p)}", flush=True)
     if args.empty:
         data = CocoCorners(args.empty)
-        shared = Shared([load_runner(p) for p in args.models])
+        shared = Shared(networks)
         for which, name in zip([0, 1, None], names, strict=True):
             r = evaluate(Reading(shared, which), data)
             out["results"][name]["empty"] = {

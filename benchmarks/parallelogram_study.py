@@ -31,14 +31,12 @@ sys.path.insert(0, str(ROOT / "benchmarks"))
 
 from ensemble_eval import summary  # noqa: E402
 
-from inference.decode import THRESHOLD, decode  # noqa: E402
 from inference.locator import image_camera  # noqa: E402
 from inference.rotations import RotationEnsemble  # noqa: E402
 from mixline.camera import Camera, project_points, undistort_pixels  # noqa: E402
 from mixline.config import load_cell  # noqa: E402
-from models.corner_net import pad_to  # noqa: E402
 from train.data import CocoCorners, collate  # noqa: E402
-from train.evaluate import figures, load_runner  # noqa: E402
+from train.evaluate import figures, load_runner, predict  # noqa: E402
 
 TAU = 0.012  # chosen on seeds 120-127 (the rule)
 
@@ -104,11 +102,7 @@ def main() -> None:
         for start in range(0, len(data), 8):
             images, _ = collate([data[i] for i in range(start, min(start + 8, len(data)))])
             for name, model in views.items():
-                out = model(pad_to(images))
-                offsets = None if out["offsets"] is None else np.asarray(out["offsets"])
-                vis = None if out.get("visibility") is None else np.asarray(out["visibility"])
-                heat = np.asarray(out["heatmaps"])
-                p = decode(heat, offsets, out["stride"], THRESHOLD, net.sigma_cells, vis)
+                _, p = predict(model, images, net.sigma_cells)
                 for key, value in (
                     ("pred_uv", p.uv_px),
                     ("found", p.found),
