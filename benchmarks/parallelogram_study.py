@@ -4,12 +4,8 @@ study: it prints and writes JSON, never asserts; its rule: docs/parallelogram/RU
     .venv/bin/python benchmarks/parallelogram_study.py --data data/test130 ... \\
         [--model models/reference/model.pt] [--cell configs/cell.yaml] [--json OUT.json]
 
-The guidance camera looks straight down on plates tilted by a degree at most, so with the
-lens distortion taken out a plate's four corners are nearly a parallelogram:
-TL + BR = TR + BL. Where all four are found and they are not (the residual's length is
-``TAU`` or more of |BL - TR|), the corner with the lowest score is replaced by its
-completion from the other three (its neighbours' sum minus the opposite corner), put
-back through the lens. The network runs once per view; the results with one view (the
+The completion is inference.parallelogram's (`mixline eval` applies it unless told
+--no-complete). The network runs once per view; the results with one view (the
 unturned one) and with four (inference.rotations) are each scored as `mixline eval`
 scores them (train.evaluate.figures), without and with the completion.
 """
@@ -32,53 +28,11 @@ sys.path.insert(0, str(ROOT / "benchmarks"))
 from ensemble_eval import summary  # noqa: E402
 
 from inference.locator import image_camera  # noqa: E402
+from inference.parallelogram import TAU, complete_corners  # noqa: E402
 from inference.rotations import RotationEnsemble  # noqa: E402
-from mixline.camera import Camera, project_points, undistort_pixels  # noqa: E402
 from mixline.config import load_cell  # noqa: E402
 from train.data import CocoCorners, collate  # noqa: E402
 from train.evaluate import figures, load_runner, predict  # noqa: E402
-
-TAU = 0.012  # chosen on seeds 120-127 (the rule)
-
-
-def distort_pixels(uv_px: np.ndarray, camera: Camera) -> np.ndarray:
-    """Ideal pixels (N, 2) of ``camera``'s K -> the pixels (N, 2) its lens puts them at
-    (undistort_pixels' inverse)."""
-    uv = np.asarray(uv_px, float).reshape(-1, 2)
-    K = camera.K
-    y = (uv[:, 1] - K[1, 2]) / K[1, 1]
-    x = (uv[:, 0] - K[0, 2] - K[0, 1] * y) / K[0, 0]
-    return project_points(np.c_[x, y, np.ones(len(uv))], K, camera.dist)
-
-
-def completions(uv: np.ndarray) -> np.ndarray:
-    """Corners (N, 4, 2) in cell.md's order TL, TR, BR, BL -> (N, 4, 2): each corner as
-    the parallelogram of the other three puts it (its two neighbours' sum minus the
-    opposite corner)."""
-    return np.stack(
-        [uv[:, (k + 1) % 4] + uv[:, (k + 3) % 4] - uv[:, (k + 2) % 4] for k in range(4)], 1
-    )
-
-
-def residuals(uv: np.ndarray) -> np.ndarray:
-    """Corners (N, 4, 2) -> (N,) |TL + BR - TR - BL| / |BL - TR|: 0 for a parallelogram."""
-    gap = uv[:, 0] + uv[:, 2] - uv[:, 1] - uv[:, 3]
-    return np.linalg.norm(gap, axis=1) / np.linalg.norm(uv[:, 3] - uv[:, 1], axis=1)
-
-
-def complete(
-    uv_px: np.ndarray, found: np.ndarray, score: np.ndarray, camera: Camera, tau: float = TAU
-) -> tuple[np.ndarray, np.ndarray]:
-    """Decoded corners (N, 4, 2) distorted pixels, found and score (N, 4) -> (the corners
-    with the completion applied, (N,) bool: the images changed)."""
-    ideal = undistort_pixels(uv_px.reshape(-1, 2), camera.K, camera.dist).reshape(uv_px.shape)
-    changed = found.all(axis=1) & (residuals(ideal) >= tau)
-    out = uv_px.copy()
-    filled = completions(ideal)
-    for i in np.nonzero(changed)[0]:
-        k = int(np.argmin(score[i]))
-        out[i, k] = distort_pixels(filled[i, k][None], camera)[0]
-    return out, changed
 
 
 def main() -> None:
@@ -102,7 +56,7 @@ def main() -> None:
         for start in range(0, len(data), 8):
             images, _ = collate([data[i] for i in range(start, min(start + 8, len(data)))])
             for name, model in views.items():
-                _, p = predict(model, images, net.sigma_cells)
+                _, p, _ = predict(model, images, net.sigma_cells)
                 for key, value in (
                     ("pred_uv", p.uv_px),
                     ("found", p.found),
@@ -121,7 +75,10 @@ def main() -> None:
     for name in views:
         arrays = {k: np.concatenate(v) for k, v in per[name].items()}
         base = {**arrays, "keypoints": keypoints, "has_unit": has_unit}
-        fixed, changed = complete(arrays["pred_uv"], arrays["found"], arrays["score"], camera)
+        fixed, completed = complete_corners(
+            arrays["pred_uv"], arrays["found"], arrays["score"], camera
+        )
+        changed = completed.any(axis=1)
         for label, uv, n_changed in (
             ("as_decoded", arrays["pred_uv"], 0),
             ("completed", fixed, int(changed.sum())),

@@ -93,6 +93,16 @@ def undistort_pixels(uv_px: np.ndarray, K: np.ndarray, dist: np.ndarray) -> np.n
     return out.reshape(-1, 2)
 
 
+def distort_pixels(uv_px: np.ndarray, K: np.ndarray, dist: np.ndarray) -> np.ndarray:
+    """The pixels (N, 2) an ideal camera with K sees -> where the lens ``dist`` puts them
+    (N, 2): undistort_pixels' inverse."""
+    uv = np.asarray(uv_px, dtype=np.float64).reshape(-1, 2)
+    K = np.asarray(K, float)
+    y = (uv[:, 1] - K[1, 2]) / K[1, 1]
+    x = (uv[:, 0] - K[0, 2] - K[0, 1] * y) / K[0, 0]
+    return project_points(np.c_[x, y, np.ones(len(uv))], K, dist)
+
+
 def scaled_camera(camera: Camera, scale: float) -> Camera:
     """The same camera with its image resampled by ``scale`` (0.25: a quarter of each side).
 

@@ -33,6 +33,7 @@ import numpy as np
 from inference.robot_link import LINK_NAME, LinkError
 from inference.robot_sim import JOINT_SPEED_DEG_S
 from mixline import se3
+from mixline.camera import Camera
 from mixline.cell import Cell, T_belt_object_on_belt, product_targets
 from mixline.config import CONFIG_DIR, Catalogue, load_catalogue
 from mixline.fileio import json_safe, read_image
@@ -381,6 +382,12 @@ def build_parser() -> argparse.ArgumentParser:
         default=min(4, os.cpu_count() or 1),
         help="CPU threads (default: 4 as the paper's timing, or all if fewer)",
     )
+    ev.add_argument(
+        "--no-complete",
+        action="store_true",
+        help="score the corners as decoded: no corner completed from the plate's "
+        "parallelogram (inference.parallelogram; --cell's guidance camera)",
+    )
     lo = sub.add_parser("locate", help="guidance image(s) -> the unit's pose and gripper targets")
     lo.add_argument(
         "--image",
@@ -714,6 +721,7 @@ def cmd_export(args: argparse.Namespace) -> dict:
 def cmd_eval(args: argparse.Namespace) -> dict:
     import torch
 
+    from inference.parallelogram import TAU
     from inference.rotations import RotationEnsemble
     from mixline.fileio import atomic_write_text
     from train.data import CocoCorners, DataError
@@ -724,13 +732,16 @@ def cmd_eval(args: argparse.Namespace) -> dict:
     torch.set_num_threads(args.threads)
     if args.gallery and len(args.data) > 1:
         raise UsageError("--gallery draws one set: give one --data")
+    guidance = None if args.no_complete else Cell.load(args.cell).guidance
     try:
         runner = load_runner(args.model, threads=args.threads)
         if args.views > 1:
             runner = RotationEnsemble(runner, args.views)
         datasets = [CocoCorners(d) for d in args.data]  # all read before any is run
+        cameras = [None if guidance is None else _set_camera(guidance, d) for d in datasets]
         results = [
-            evaluate(runner, d, limit=args.limit, timed_images=EVAL_TIMED_IMAGES) for d in datasets
+            evaluate(runner, d, limit=args.limit, timed_images=EVAL_TIMED_IMAGES, camera=c)
+            for d, c in zip(datasets, cameras, strict=True)
         ]
     except DataError as exc:
         raise UsageError(str(exc)) from None
@@ -751,6 +762,7 @@ def cmd_eval(args: argparse.Namespace) -> dict:
         "ms_per_image",
         "top_peak",
         "visibility",
+        "images_completed",
     ]
 
     def figures(result: dict) -> dict:
@@ -761,6 +773,8 @@ def cmd_eval(args: argparse.Namespace) -> dict:
         "model": str(args.model),
         "data": str(args.data[0]) if one else [str(d) for d in args.data],
         "views": args.views,
+        # The plate's parallelogram (inference.parallelogram); null: --no-complete.
+        "complete_tau": None if args.no_complete else TAU,
     }
     if one:
         out.update(figures(results[0]))
@@ -773,6 +787,20 @@ def cmd_eval(args: argparse.Namespace) -> dict:
     if args.json:
         atomic_write_text(args.json, _dumps(out) + "\n")
     return out
+
+
+def _set_camera(guidance: Camera, data) -> Camera | None:
+    """The guidance camera at the size of a set's images (train.data.CocoCorners, all of
+    one size), for the plate's parallelogram; None for a set without images (evaluate()
+    says so); UsageError for images that are not the camera's field."""
+    from inference.locator import image_camera
+
+    if data.image_size is None:
+        return None
+    try:
+        return image_camera(guidance, *data.image_size)
+    except ValueError as exc:
+        raise UsageError(f"{data.root}: {exc}; --no-complete scores them as decoded") from None
 
 
 IMAGE_SUFFIXES = {".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff"}

@@ -99,6 +99,28 @@ def test_the_top_peaks_count_a_corner_scored_under_the_threshold(tmp_path):
     assert r["top_peak"]["pckm"]["0.005"] == 1.0  # but its peak is where BL is
 
 
+def test_given_the_camera_a_corner_off_the_plates_parallelogram_is_completed(tmp_path):
+    from mixline.camera import Camera
+
+    # KP0 is a rectangle; BR found 2 px low with the lowest score: 2 / 48.3 = 4.1 % off
+    # a parallelogram, so BR is put back at TR + BL - TL = (50, 38).
+    data = CocoCorners(_folder(tmp_path, [(0, KP0), (1, KP0)], n_images=2))
+    planted = [
+        [(10.0, 10.0), (50.0, 10.0), (50.0, 40.0, 0.85), (10.0, 38.0)],
+        [(10.0, 10.0), (50.0, 10.0), (50.0, 38.4), (10.0, 38.0)],  # 0.8 %: left alone
+    ]
+    camera = Camera(64, 48, [[60.0, 0, 31.5], [0, 60.0, 23.5], [0, 0, 1]], np.zeros(5))
+    plain = evaluate(Planted(planted), data)
+    r = evaluate(Planted(planted), data, camera=camera)
+    assert plain["images_completed"] == 0 and not plain["completed"].any()
+    assert r["images_completed"] == 1
+    assert r["completed"].tolist() == [[False, False, True, False], [False] * 4]
+    np.testing.assert_allclose(r["pred_uv"][0, 2], [50.0, 38.0], atol=1e-6)
+    np.testing.assert_allclose(r["pred_uv"][1], plain["pred_uv"][1])
+    assert plain["ap"]["0.02"] == pytest.approx(0.5) and r["ap"]["0.02"] == 1.0
+    assert pooled([r, plain])["images_completed"] == 1
+
+
 def test_a_checkpoint_without_its_targets_width_is_refused_naming_it(tmp_path):
     import torch
 

@@ -348,6 +348,7 @@ def test_config_errors_and_overrides(tmp_path, capsys):
 
 def test_eval_reports_the_issue_keys_and_draws_the_worst(tiny, tmp_path, capsys):
     import json
+    import shutil
 
     from mixline.cli import main as mixline
 
@@ -406,6 +407,20 @@ def test_eval_reports_the_issue_keys_and_draws_the_worst(tiny, tmp_path, capsys)
     assert mixline(["eval", "--model", str(onnx_file), "--data", str(tiny), "--views", "4"]) == 0
     four = json.loads(capsys.readouterr().out)
     assert four["views"] == 4 and four["n_images"] == 4
+    assert four["complete_tau"] == 0.012 and 0 <= four["images_completed"] <= 4
+    assert mixline(["eval", "--model", str(onnx_file), "--data", str(tiny), "--no-complete"]) == 0
+    plain = json.loads(capsys.readouterr().out)
+    assert plain["complete_tau"] is None and plain["images_completed"] == 0
+    # The images must be the guidance camera's field, at some scale, for the parallelogram.
+    small = tmp_path / "small"
+    shutil.copytree(tiny, small)
+    coco = json.loads((small / "annotations.json").read_text())
+    for image in coco["images"]:
+        image["width"], image["height"] = 648, 400  # not 4:3
+    (small / "annotations.json").write_text(json.dumps(coco))
+    assert mixline(["eval", "--model", str(onnx_file), "--data", str(small)]) == 2
+    err = capsys.readouterr().err
+    assert "not the guidance camera's" in err and "--no-complete" in err
     # Two sets: each, and pooled (the same set twice: the same figures, twice the images).
     assert mixline(["eval", "--model", str(onnx_file), "--data", str(tiny), str(tiny)]) == 0
     two = json.loads(capsys.readouterr().out)

@@ -1,11 +1,15 @@
 """Evaluating a corner network on a COCO keypoints folder: loss, PCKm/AP, errors, speed.
 
-Decoding is inference.decode's (3x3 NMS, the 0.8 threshold, sub-pixel peak).
+Decoding is inference.decode's (3x3 NMS, the 0.8 threshold, sub-pixel peak), and, given
+the guidance camera at the images' size, the plate's parallelogram after it
+(inference.parallelogram: a corner put off completed from the other three), as the
+locate pipeline decodes.
 """
 
 from __future__ import annotations
 
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -13,6 +17,8 @@ import torch
 
 from inference.decode import THRESHOLD, Peaks, called_hidden, decode
 from inference.network import OnnxNetwork
+from inference.parallelogram import complete_corners
+from mixline.camera import Camera
 from models.checkpoint import load_checkpoint
 from models.corner_net import pad_to
 from models.losses import CornerLoss
@@ -21,15 +27,25 @@ from train.metrics import corner_errors, pck_ap, reference_lengths
 
 
 @torch.no_grad()
-def predict(model, images: torch.Tensor, sigma_cells: float | None = None) -> tuple[dict, Peaks]:
-    """images (B, 1, H, W) -> (raw outputs, their Peaks). sigma_cells: the training
-    targets' width (decoding without offsets; default: the model's ``sigma_cells``
-    attribute if it has one)."""
+def predict(
+    model, images: torch.Tensor, sigma_cells: float | None = None, camera: Camera | None = None
+) -> tuple[dict, Peaks, np.ndarray]:
+    """images (B, 1, H, W) -> (raw outputs, their Peaks, completed (B, 4) bool).
+    sigma_cells: the training targets' width (decoding without offsets; default: the
+    model's ``sigma_cells`` attribute if it has one). camera: the guidance camera at
+    the images' size; given, a corner the plate's parallelogram says is off is
+    completed from the other three (inference.parallelogram; found is the heatmaps'
+    call, as scored) and ``completed`` marks it; None: Peaks as decoded, nothing
+    completed."""
     out = model(pad_to(images))
     offsets = np.asarray(out["offsets"]) if out["offsets"] is not None else None
     sigma = sigma_cells if sigma_cells is not None else getattr(model, "sigma_cells", None)
     heat = np.asarray(out["heatmaps"])
-    return out, decode(heat, offsets, out["stride"], THRESHOLD, sigma, out.get("visibility"))
+    peaks = decode(heat, offsets, out["stride"], THRESHOLD, sigma, out.get("visibility"))
+    if camera is None:
+        return out, peaks, np.zeros(peaks.found.shape, bool)
+    uv, completed = complete_corners(peaks.uv_px, peaks.found, peaks.score, camera)
+    return out, replace(peaks, uv_px=uv), completed
 
 
 @torch.no_grad()
@@ -41,8 +57,11 @@ def evaluate(
     limit: int | None = None,
     timed_images: int = 0,
     sigma_cells: float | None = None,
+    camera: Camera | None = None,
 ) -> dict:
-    """Metrics over the first ``limit`` images (all by default).
+    """Metrics over the first ``limit`` images (all by default), decoded by predict()
+    (``camera``: the guidance camera at the images' size, for the plate's parallelogram;
+    None, as training's validation: the corners as decoded).
 
     Returns n_images; loss (mean per batch, if loss_fn); pckm, ap, per_corner_pck and
     the counts scored (train.metrics.pck_ap); mean_error_px / median_error_px over the
@@ -54,36 +73,38 @@ def evaluate(
     of each heatmap's top peak whatever its score (localisation alone, for networks
     not yet confident); visibility: what the network's visibility head calls the corners
     found (_visibility_figures; None without a head: found is the heatmaps' call either
-    way); has_head; and per image pred_uv, found, score, seen, keypoints, has_unit
-    and errors (for galleries, and for pooling sets: pooled).
+    way); has_head; images_completed (how many images had a corner completed); and per
+    image pred_uv, found, score, seen, completed, keypoints, has_unit and errors (for
+    galleries, and for pooling sets: pooled).
     """
     model.eval()
     n = len(dataset) if limit is None else min(limit, len(dataset))
     if n == 0:
         raise DataError(f"no images to evaluate in {dataset.root}")
-    peaks, losses, has_head = [], [], False
+    peaks, completed, losses, has_head = [], [], [], False
     for start in range(0, n, batch):
         images, kp = collate([dataset[i] for i in range(start, min(start + batch, n))])
-        out, p = predict(model, images, sigma_cells)
+        out, p, c = predict(model, images, sigma_cells, camera)
         if loss_fn is not None:
             losses.append(float(loss_fn(out, kp)["total"]))
         peaks.append(p)
+        completed.append(c)
         has_head = out.get("visibility") is not None
     per_image = {
         "pred_uv": np.concatenate([p.uv_px for p in peaks]),
         "found": np.concatenate([p.found for p in peaks]),
         "score": np.concatenate([p.score for p in peaks]),
         "seen": np.concatenate([p.seen for p in peaks]),
+        "completed": np.concatenate(completed),
         "keypoints": dataset.keypoints[:n],
         "has_unit": dataset.has_unit[:n],
     }
+    timed = min(timed_images, n)
     return {
         "n_images": int(n),
         "loss": float(np.mean(losses)) if losses else None,
         **figures(per_image, has_head),
-        "ms_per_image": (
-            _latency_ms(model, dataset, min(timed_images, n), sigma_cells) if timed_images else None
-        ),
+        "ms_per_image": _latency_ms(model, dataset, timed, sigma_cells, camera) if timed else None,
         "has_head": has_head,
         **per_image,
     }
@@ -92,7 +113,8 @@ def evaluate(
 def figures(per_image: dict, has_head: bool) -> dict:
     """The metrics of evaluate() (all but n_images, loss and ms_per_image) from its
     per-image arrays: pred_uv (N, 4, 2), found, score, seen (N, 4), keypoints (N, 4, 3),
-    has_unit (N,). Also errors (N, 4), corner_errors' distances."""
+    has_unit (N,), and completed (N, 4) if there. Also errors (N, 4), corner_errors'
+    distances, and images_completed."""
     uv, found, kp, has_unit = (per_image[k] for k in ("pred_uv", "found", "keypoints", "has_unit"))
     hidden_calls = called_hidden(per_image["score"], per_image["seen"])
     err = corner_errors(uv, found, kp)
@@ -119,6 +141,9 @@ def figures(per_image: dict, has_head: bool) -> dict:
         "visibility": _visibility_figures(hidden_calls, found, visible, hidden)
         if has_head
         else None,
+        "images_completed": int(per_image["completed"].any(axis=1).sum())
+        if "completed" in per_image
+        else 0,
         "errors": err,
     }
 
@@ -128,7 +153,7 @@ def pooled(results: list[dict]) -> dict:
     together (figures), n_images summed, ms_per_image the median of the sets'."""
     if not results:
         raise DataError("no results to pool")
-    keys = ("pred_uv", "found", "score", "seen", "keypoints", "has_unit")
+    keys = ("pred_uv", "found", "score", "seen", "completed", "keypoints", "has_unit")
     per_image = {k: np.concatenate([r[k] for r in results]) for k in keys}
     has_head = all(r["has_head"] for r in results)
     times = [r["ms_per_image"] for r in results if r["ms_per_image"] is not None]
@@ -159,14 +184,20 @@ def _visibility_figures(called_hidden, found, visible, hidden) -> dict:
     }
 
 
-def _latency_ms(model, dataset: CocoCorners, n: int, sigma_cells: float | None = None) -> float:
+def _latency_ms(
+    model,
+    dataset: CocoCorners,
+    n: int,
+    sigma_cells: float | None = None,
+    camera: Camera | None = None,
+) -> float:
     """Median ms per image, batch 1, network and decoding (as evaluate's, sigma_cells
-    included), after two warm-up runs."""
+    and camera included), after two warm-up runs."""
     times = []
     for i in range(n + 2):
         image = dataset[i % n][0][None]
         t0 = time.perf_counter()
-        predict(model, image, sigma_cells)
+        predict(model, image, sigma_cells, camera)
         times.append(time.perf_counter() - t0)
     return 1000.0 * float(np.median(times[2:]))
 
