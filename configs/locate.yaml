@@ -62,3 +62,9 @@ recheck_mm: 3.0
 # hidden, and the latter's p99 fell from 2.83 to 2.41 mm (docs/turn_check/RULE.md,
 # the README).
 max_turn_sigma_deg: 0.15
+# With the pose from the outline (pose: edges), four corners found that are off a
+# parallelogram once the lens is taken out (1.2 % of |BL - TR| or more) have one put
+# off: the lowest-scored is completed from the other three (inference.parallelogram), and
+# the outline fit judges it as any corner (a tilted unit's, which it does not confirm, is
+# refused with the fit). `mixline eval` applies the same step; false: corners as decoded.
+complete_parallelogram: true

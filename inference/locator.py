@@ -9,10 +9,12 @@ Steps: grey -> resize to the network's working width -> zero pad to a multiple o
 network (onnxruntime or PyTorch) -> decode (inference.decode: 3x3 NMS, the 0.8
 threshold, sub-pixel peak; a corner the network's visibility head calls hidden is not
 used) -> corners mapped back to the image's pixels exactly
-(u = (u_work + 0.5) / r - 0.5 for a resize by r) -> undistorted with the camera model
--> checks -> pose (inference.pose: PnP, the plane's) -> refined on the top plate's
-outline in the image itself, at its own resolution (inference.edges) -> targets
-(cell.md's chain) with their 1-sigma.
+(u = (u_work + 0.5) / r - 0.5 for a resize by r) -> the plate's parallelogram (with all
+four corners used and off one, the lowest-scored completed from the other three:
+inference.parallelogram; locate.yaml's complete_parallelogram, where the pose is the
+outline's) -> undistorted with the camera model -> checks -> pose (inference.pose:
+PnP, the plane's) -> refined on the top plate's outline in the image itself, at its own
+resolution (inference.edges) -> targets (cell.md's chain) with their 1-sigma.
 
 Nothing is sent when the unit is not certain: too few corners, a quadrilateral that is
 not convex or not in TL, TR, BR, BL order, a corner found off the outline with too few
@@ -37,6 +39,7 @@ from pydantic import Field
 
 from inference.decode import THRESHOLD, called_hidden, decode
 from inference.edges import EDGES, HIDDEN_REACH, EdgeFit, refine_pose
+from inference.parallelogram import complete_corners
 from inference.pose import (
     PoseError,
     PoseEstimate,
@@ -86,6 +89,7 @@ class LocateConfig(Strict):
     recheck_reach: Annotated[float, Field(gt=HIDDEN_REACH, lt=1)] = 0.5
     recheck_mm: Annotated[float, Field(ge=0)] = 3.0
     max_turn_sigma_deg: Annotated[float, Field(gt=0)] | None = 0.15
+    complete_parallelogram: bool = True
 
 
 def load_locate_config(path: Path | str = CONFIG_DIR / "locate.yaml") -> tuple[LocateConfig, Path]:
@@ -150,7 +154,9 @@ class Found:
     there (1 without a head); the camera at the image's size; r, the resize factor to
     the working resolution; timing_ms per stage; grey (H, W) float32, the image itself
     (the outline is fitted in it); cell (4, 2) int, each peak's output cell (column,
-    row; None if not known). ``found``: the corners the pipeline uses."""
+    row; None if not known); completed (4,) bool, the corner whose position is the
+    plate's parallelogram's (inference.parallelogram), not its peak's. ``found``: the
+    corners the pipeline uses."""
 
     uv_px: np.ndarray
     score: np.ndarray
@@ -160,6 +166,7 @@ class Found:
     grey: np.ndarray
     seen: np.ndarray = field(default_factory=lambda: np.ones(4))
     cell: np.ndarray | None = None
+    completed: np.ndarray = field(default_factory=lambda: np.zeros(4, bool))
 
     @property
     def found(self) -> np.ndarray:
@@ -180,6 +187,7 @@ class Location:
     uv_px (4, 2): the corners in the image's (distorted) pixels; score (4,); found (4,)
     the corners used. T_eth_object (4, 4) mm or None. poses: every pose computed, by
     method. seen (4,): the visibility head's value at each corner (1 without a head).
+    completed (4,): the corner placed by the plate's parallelogram (Found.completed).
     """
 
     located: bool
@@ -210,6 +218,7 @@ class Location:
     #: Refused because that fit held the plate's turn by less than max_turn_sigma_deg:
     #: what this view shows, not the unit, is wanting (another view may hold it).
     turn_refused: bool = False
+    completed: np.ndarray = field(default_factory=lambda: np.zeros(4, bool))
 
     @property
     def called_hidden(self) -> np.ndarray:
@@ -227,6 +236,7 @@ class Location:
                 "seen": float(self.seen[k]),
                 "called_hidden": bool(self.called_hidden[k]),
                 "set_aside": n in self.set_aside_px,
+                "completed": bool(self.completed[k]),
             }
             for k, n in enumerate(CORNER_NAMES)
         ]
@@ -427,12 +437,19 @@ class Locator:
         peaks = decode(heat, offsets, out["stride"], THRESHOLD, sigma_cells=sigma, visibility=vis)
         r = np.array([ww / w, wh / h])
         uv = (peaks.uv_px[0] + 0.5) / r - 0.5
+        score, seen = peaks.score[0], peaks.seen[0]
+        completed = np.zeros(4, bool)
+        # Corners off a parallelogram are a corner put off or a unit tilted: only the
+        # outline tells which (a completed corner it does not confirm is set aside, and
+        # the tilt is the outline's), so a pose from the corners alone gets them as found.
+        if self.config.complete_parallelogram and self.config.pose == "edges":
+            used = (score > THRESHOLD) & ~called_hidden(score, seen)  # Found.found
+            fixed, done = complete_corners(uv[None], used[None], score[None], camera)
+            uv, completed = fixed[0], done[0]
         t3 = time.perf_counter()
         timing = {"preprocess": t1 - t0, "network": t2 - t1, "decode": t3 - t2}
         ms = {k: 1000 * v for k, v in timing.items()}
-        return Found(
-            uv, peaks.score[0], camera, float(r[0]), ms, grey, peaks.seen[0], peaks.cell[0]
-        )
+        return Found(uv, score, camera, float(r[0]), ms, grey, seen, peaks.cell[0], completed)
 
     def locate(self, image: Any, product: Product) -> Location:
         """The unit of type ``product`` in ``image``: a Location (never raises for what
@@ -515,7 +532,15 @@ class Locator:
         timing = dict(found.timing_ms)
         uv, score = found.uv_px, found.score
         loc = Location(
-            False, "", product.name, uv, score, found.found, timing_ms=timing, seen=found.seen
+            False,
+            "",
+            product.name,
+            uv,
+            score,
+            found.found,
+            timing_ms=timing,
+            seen=found.seen,
+            completed=found.completed,
         )
         t0 = time.perf_counter()
         self._pose(loc, found, product)

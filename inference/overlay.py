@@ -1,7 +1,8 @@
 """A picture of one locate result: what the network found and what the pose says.
 
 Drawn on the guidance image: each corner found (TL red, TR green, BR blue, BL yellow,
-with its score; a cross for one set aside or called hidden), the top plate's outline
+with its score; a cross for one set aside or called hidden, a square for one completed
+from the plate's parallelogram), the top plate's outline
 and the object's axes (x red, y green, z blue, 200 mm) projected from the pose through
 the camera's lens model, each target's position with its name, and a status line
 (located, or the reason why not).
@@ -56,6 +57,10 @@ def draw_location(image: np.ndarray, loc: Location, camera_full, product: Produc
             p = loc.uv_px[k]
             cv2.drawMarker(out, _pt(p), CORNER_BGR[k], cv2.MARKER_TILTED_CROSS, 12 * s, 2 * s)
             _text(out, f"{name} hidden", p + np.array([8 * s, 16 * s]), 0.45 * s, CORNER_BGR[k])
+        elif loc.found[k] and loc.completed[k]:  # placed by the other three, not its peak
+            p = loc.uv_px[k]
+            cv2.drawMarker(out, _pt(p), CORNER_BGR[k], cv2.MARKER_SQUARE, 12 * s, 2 * s)
+            _text(out, f"{name} completed", p + np.array([8 * s, 16 * s]), 0.45 * s, CORNER_BGR[k])
         elif loc.found[k]:
             p = loc.uv_px[k]
             cv2.circle(out, _pt(p), 6 * s, CORNER_BGR[k], 2 * s, cv2.LINE_AA)

@@ -35,14 +35,16 @@ WORK = scaled_camera(CELL.guidance, 0.25)  # 648 x 486
 
 class PeaksAt:
     """A stride-4 network whose heatmaps peak exactly at given working-resolution
-    pixels (None: that corner is not seen); with ``seen`` (4,), a visibility head whose
-    value is seen[k] at corner k's peak cell and 1 elsewhere."""
+    pixels (None: that corner is not seen), corner k's peak at scores[k]; with ``seen``
+    (4,), a visibility head whose value is seen[k] at corner k's peak cell and 1
+    elsewhere."""
 
     stride = 4
 
-    def __init__(self, uv_px, seen=None):
+    def __init__(self, uv_px, seen=None, scores=(0.97,) * 4):
         self.uv_px = uv_px
         self.seen = seen
+        self.scores = scores
         self.calls = []
 
     def __call__(self, x):
@@ -56,7 +58,7 @@ class PeaksAt:
                 continue
             xy = to_cells(np.asarray(uv, float), 4)
             cell = np.floor(xy + 0.5).astype(int)
-            heat[:, k, cell[1], cell[0]] = 0.97
+            heat[:, k, cell[1], cell[0]] = self.scores[k]
             off[:, 2 * k : 2 * k + 2, cell[1], cell[0]] = xy - cell
             if self.seen is not None:
                 vis[:, k, cell[1], cell[0]] = self.seen[k]
@@ -351,6 +353,64 @@ def test_a_corner_off_the_outline_is_set_aside():
     assert three.reason.startswith("BL is 3.") and three.reason.endswith(
         "px from the outline's corner, and without it 2 corners are too few"
     )
+
+
+def test_a_corner_off_the_plates_parallelogram_is_completed_where_the_outline_decides():
+    """BR found 5 working pixels off (2 % of |BL - TR|, past the parallelogram's 1.2 %)
+    with the lowest score: with the pose from the outline (locate.yaml's edges) it is
+    put back from the other three and the outline confirms it: four corners place the
+    unit. Without the completion BR is set aside and three do; with a pose from the
+    corners alone (auto, pnp) it is never completed: a tilted unit looks the same."""
+    T = _unit(xy=(20.0, -20.0), yaw_deg=28.0)
+    image = render_plate(LARGE, T, WORK.K, WORK.dist, (WORK.width_px, WORK.height_px))
+    image = (image * 255).round().astype(np.uint8)
+    uv = _seen(T)
+    off = uv.copy()
+    off[2] += [3.0, 4.0]
+    net = PeaksAt(off, scores=(0.97, 0.95, 0.88, 0.96))
+    loc = Locator(CELL, net, LocateConfig(pose="edges")).locate(image, LARGE)
+    assert loc.completed.tolist() == [False, False, True, False]
+    np.testing.assert_allclose(loc.uv_px[2], uv[2], atol=0.05)  # a flat plate: exact
+    assert loc.located and loc.reason == "" and loc.set_aside_px == {}
+    corners = {c["name"]: c for c in loc.to_json()["corners"]}
+    assert corners["BR"]["completed"] and corners["BR"]["found"]
+    assert not any(corners[n]["completed"] for n in ("TL", "TR", "BL"))
+    d_mm, a_rad = se3.pose_difference(loc.T_eth_object, T)
+    assert d_mm < 0.3 and np.degrees(a_rad) < 0.03, (d_mm, np.degrees(a_rad))
+    # The overlay marks it with a square in BR's colour, at the completed position.
+    drawn = draw_location(image, loc, WORK, LARGE)
+    q = np.round(loc.uv_px[2]).astype(int) + [6, 0]  # on the square's right side
+    assert drawn[q[1], q[0]].tolist() == list(CORNER_BGR[2])
+    plain = LocateConfig(pose="edges", complete_parallelogram=False)
+    without = Locator(CELL, PeaksAt(off, scores=net.scores), plain).locate(image, LARGE)
+    assert not without.completed.any() and set(without.set_aside_px) == {"BR"}
+    assert without.located and without.reason.startswith("from 3 corners (BR set aside")
+    for pose in ("auto", "pnp"):
+        other = Locator(CELL, PeaksAt(off, scores=net.scores), LocateConfig(pose=pose))
+        assert not other.corners(image).completed.any()
+    # Only the corners used take part: with BL called hidden, three are left.
+    hidden = PeaksAt(off, seen=[1.0, 1.0, 1.0, 0.2], scores=net.scores)
+    assert not Locator(CELL, hidden, LocateConfig(pose="edges")).corners(image).completed.any()
+
+
+def test_a_tilted_unit_is_refused_though_its_corners_are_completed():
+    """Tilted by 3 deg or more, a plate's corners are over 1.2 % off a parallelogram, as
+    if one were put off: the lowest-scored is completed, but the outline fit, which sees
+    the tilted edges, is not trusted (it does not hold the plate's turn, or it puts the
+    plate too high): no targets, as without the completion."""
+    for tilt_deg in (3.0, 6.0):
+        T = _unit(xy=(20.0, -20.0), yaw_deg=28.0, tilt_deg=tilt_deg)
+        image = render_plate(LARGE, T, WORK.K, WORK.dist, (WORK.width_px, WORK.height_px))
+        image = (image * 255).round().astype(np.uint8)
+        for scores in ((0.97, 0.95, 0.88, 0.96), (0.87, 0.95, 0.98, 0.96)):
+            net = PeaksAt(_seen(T), scores=scores)
+            loc = Locator(CELL, net, LocateConfig(pose="edges")).locate(image, LARGE)
+            assert loc.completed.tolist() == [s == min(scores) for s in scores]
+            assert not loc.located and loc.targets == []
+            assert loc.reason.startswith("the top plate's outline: "), loc.reason
+            plain = LocateConfig(pose="edges", complete_parallelogram=False)
+            without = Locator(CELL, PeaksAt(_seen(T), scores=scores), plain).locate(image, LARGE)
+            assert not without.located and not without.completed.any()
 
 
 def test_a_corner_far_off_pulls_the_outline_no_harder_than_one_two_sigmas_off():
