@@ -30,7 +30,8 @@ from ensemble_eval import summary  # noqa: E402
 from inference.locator import image_camera  # noqa: E402
 from inference.parallelogram import TAU, complete_corners  # noqa: E402
 from inference.rotations import RotationEnsemble  # noqa: E402
-from mixline.config import load_cell  # noqa: E402
+from mixline import se3  # noqa: E402
+from mixline.cell import Cell  # noqa: E402
 from train.data import CocoCorners, collate  # noqa: E402
 from train.evaluate import figures, load_runner, predict  # noqa: E402
 
@@ -46,7 +47,8 @@ def main() -> None:
     torch.set_num_threads(args.threads)
     net = load_runner(args.model)
     views = {"views1": net, "views4": RotationEnsemble(net, 4)}
-    guidance = load_cell(args.cell).cameras.guidance.camera()
+    cell = Cell.load(args.cell)
+    R_eth_belt = se3.compose(se3.invert(cell.T_base_eth), cell.T_base_belt)[:3, :3]
     per = {v: {k: [] for k in ("pred_uv", "found", "score", "seen")} for v in views}
     keypoints, has_unit, sizes = [], [], set()
     for path in args.data:
@@ -70,13 +72,13 @@ def main() -> None:
     keypoints, has_unit = np.concatenate(keypoints), np.concatenate(has_unit)
     if len(sizes) != 1:
         raise SystemExit(f"the sets have several image sizes: {sorted(sizes)}")
-    camera = image_camera(guidance, *sizes.pop())
+    camera = image_camera(cell.guidance, *sizes.pop())
     out = {"model": str(args.model), "data": [str(d) for d in args.data], "tau": TAU}
     for name in views:
         arrays = {k: np.concatenate(v) for k, v in per[name].items()}
         base = {**arrays, "keypoints": keypoints, "has_unit": has_unit}
         fixed, completed = complete_corners(
-            arrays["pred_uv"], arrays["found"], arrays["score"], camera
+            arrays["pred_uv"], arrays["found"], arrays["score"], camera, R_eth_belt
         )
         changed = completed.any(axis=1)
         for label, uv, n_changed in (

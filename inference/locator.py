@@ -444,7 +444,8 @@ class Locator:
         # the tilt is the outline's), so a pose from the corners alone gets them as found.
         if self.config.complete_parallelogram and self.config.pose == "edges":
             used = (score > THRESHOLD) & ~called_hidden(score, seen)  # Found.found
-            fixed, done = complete_corners(uv[None], used[None], score[None], camera)
+            R_eth_belt = self.T_eth_belt[:3, :3]
+            fixed, done = complete_corners(uv[None], used[None], score[None], camera, R_eth_belt)
             uv, completed = fixed[0], done[0]
         t3 = time.perf_counter()
         timing = {"preprocess": t1 - t0, "network": t2 - t1, "decode": t3 - t2}

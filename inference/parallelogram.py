@@ -1,17 +1,22 @@
 """The top plate's parallelogram: a corner the network put off, completed from the other three.
 
-The guidance camera looks straight down on plates that tilt by a degree at most, so once
-the lens distortion is taken out the plate's four corners (cell.md's order TL, TR, BR,
-BL) are nearly a parallelogram: TL + BR = TR + BL. On held-out labels the residual
+A top plate lies parallel to the belt, tilted by a degree at most. Seen through the
+guidance camera and taken onto a plane parallel to the belt (the lens's distortion
+taken out, each pixel's ray turned into the belt's axes and cut at unit depth: a
+central projection between parallel planes, so the plate's shape is kept up to scale),
+its four corners (cell.md's order TL, TR, BR, BL) are nearly a parallelogram:
+TL + BR = TR + BL. For the cell's camera, which looks straight down, that plane is its
+own ideal image plane (to 0.02 deg). On held-out labels the residual
 |TL + BR - TR - BL| / |BL - TR| has a median of 0.36 % and a largest value of 1.03 %
-(docs/parallelogram/); with the distortion left in, its 99th percentile is 2.2 %, so
-it is measured on undistorted pixels.
+(docs/parallelogram/); with the distortion left in, its 99th percentile is 2.2 %; in
+the image of a camera tilted 1 deg from the vertical, a flat plate's is 0.7 %. So it is
+measured on the plane.
 
 Where all four corners are found and their residual is ``TAU`` or more, one of them
 is off, and the network's lowest score is the best guess of which one
 (docs/parallelogram/RULE.md: a rule tried on seeds 120-127, measured on 130-137). That
 corner is replaced by its completion, its two neighbours' sum minus the opposite corner,
-put back through the lens. Nothing else changes: an image with a corner not found, or
+put back into the image through the lens. Nothing else changes: an image with a corner not found, or
 whose corners are close to a parallelogram, is left as decoded.
 """
 
@@ -45,17 +50,38 @@ def residuals(uv: np.ndarray) -> np.ndarray:
     return gap / np.where(diagonal > 0, diagonal, np.nan)
 
 
+def to_belt_plane(uv_ideal_px: np.ndarray, K: np.ndarray, R_eth_belt: np.ndarray) -> np.ndarray:
+    """Ideal pixels (N, 2) of a camera with K -> (N, 2) where their rays, in the belt's
+    axes (R_eth_belt (3, 3): the belt frame's axes in the camera's), cut the plane at
+    unit depth below the camera: x, y of the ray over its z (unitless)."""
+    uv = np.asarray(uv_ideal_px, float).reshape(-1, 2)
+    rays = np.linalg.solve(K, np.c_[uv, np.ones(len(uv))].T)  # (3, N), camera frame
+    d = np.asarray(R_eth_belt, float).T @ rays
+    return (d[:2] / d[2]).T
+
+
+def from_belt_plane(xy: np.ndarray, K: np.ndarray, R_eth_belt: np.ndarray) -> np.ndarray:
+    """to_belt_plane's inverse: (N, 2) on the plane -> ideal pixels (N, 2)."""
+    xy = np.asarray(xy, float).reshape(-1, 2)
+    d = np.asarray(R_eth_belt, float) @ np.c_[xy, np.ones(len(xy))].T
+    uvw = np.asarray(K, float) @ d
+    return (uvw[:2] / uvw[2]).T
+
+
 def complete_corners(
     uv_px: np.ndarray,
     found: np.ndarray,
     score: np.ndarray,
     camera: Camera,
+    R_eth_belt: np.ndarray | None = None,
     tau: float = TAU,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Decoded corners uv_px (N, 4, 2), distorted pixels of ``camera`` (the guidance camera
-    at the images' size); found and score (N, 4) -> (the corners with the off one
-    completed (N, 4, 2), a new array; completed (N, 4) bool: the corner replaced, at most
-    one per image). ValueError for arrays of other shapes or a tau that is not positive."""
+    at the images' size); found and score (N, 4); R_eth_belt (3, 3), the belt frame's
+    axes in the camera's (None: the camera looks straight down, its image plane
+    parallel to the belt) -> (the corners with the off one completed (N, 4, 2), a new
+    array; completed (N, 4) bool: the corner replaced, at most one per image).
+    ValueError for arrays of other shapes or a tau that is not positive."""
     uv = np.asarray(uv_px, float)
     found = np.asarray(found, bool)
     score = np.asarray(score, float)
@@ -67,19 +93,22 @@ def complete_corners(
         )
     if not tau > 0:
         raise ValueError(f"tau must be positive, got {tau}")
+    R = np.eye(3) if R_eth_belt is None else np.asarray(R_eth_belt, float)
+    if R.shape != (3, 3):
+        raise ValueError(f"R_eth_belt must be (3, 3), got {R.shape}")
     out = uv.copy()
     completed = np.zeros(found.shape, bool)
     candidates = np.flatnonzero(found.all(axis=1))
     if candidates.size == 0:
         return out, completed
     ideal = undistort_pixels(uv[candidates].reshape(-1, 2), camera.K, camera.dist)
-    ideal = ideal.reshape(-1, 4, 2)
-    off = residuals(ideal) >= tau
-    rows, ideal = candidates[off], ideal[off]
+    plane = to_belt_plane(ideal, camera.K, R).reshape(-1, 4, 2)
+    off = residuals(plane) >= tau
+    rows, plane = candidates[off], plane[off]
     if rows.size == 0:
         return out, completed
     k = np.argmin(score[rows], axis=1)
-    filled = completions(ideal)[np.arange(len(rows)), k]
+    filled = from_belt_plane(completions(plane)[np.arange(len(rows)), k], camera.K, R)
     out[rows, k] = distort_pixels(filled, camera.K, camera.dist)
     completed[rows, k] = True
     return out, completed

@@ -33,7 +33,6 @@ import numpy as np
 from inference.robot_link import LINK_NAME, LinkError
 from inference.robot_sim import JOINT_SPEED_DEG_S
 from mixline import se3
-from mixline.camera import Camera
 from mixline.cell import Cell, T_belt_object_on_belt, product_targets
 from mixline.config import CONFIG_DIR, Catalogue, load_catalogue
 from mixline.fileio import json_safe, read_image
@@ -732,16 +731,16 @@ def cmd_eval(args: argparse.Namespace) -> dict:
     torch.set_num_threads(args.threads)
     if args.gallery and len(args.data) > 1:
         raise UsageError("--gallery draws one set: give one --data")
-    guidance = None if args.no_complete else Cell.load(args.cell).guidance
+    cell = None if args.no_complete else Cell.load(args.cell)
     try:
         runner = load_runner(args.model, threads=args.threads)
         if args.views > 1:
             runner = RotationEnsemble(runner, args.views)
         datasets = [CocoCorners(d) for d in args.data]  # all read before any is run
-        cameras = [None if guidance is None else _set_camera(guidance, d) for d in datasets]
+        steps = [None if cell is None else _set_completion(cell, d) for d in datasets]
         results = [
-            evaluate(runner, d, limit=args.limit, timed_images=EVAL_TIMED_IMAGES, camera=c)
-            for d, c in zip(datasets, cameras, strict=True)
+            evaluate(runner, d, limit=args.limit, timed_images=EVAL_TIMED_IMAGES, complete=c)
+            for d, c in zip(datasets, steps, strict=True)
         ]
     except DataError as exc:
         raise UsageError(str(exc)) from None
@@ -789,18 +788,24 @@ def cmd_eval(args: argparse.Namespace) -> dict:
     return out
 
 
-def _set_camera(guidance: Camera, data) -> Camera | None:
-    """The guidance camera at the size of a set's images (train.data.CocoCorners, all of
-    one size), for the plate's parallelogram; None for a set without images (evaluate()
-    says so); UsageError for images that are not the camera's field."""
+def _set_completion(cell: Cell, data):
+    """The plate's parallelogram (train.evaluate.Completion) for a set's images
+    (train.data.CocoCorners, all of one size): the cell's guidance camera at their size,
+    and the belt's axes in its frame; None for a set without images (evaluate() says
+    so); UsageError for images that are not the camera's field."""
+    from functools import partial
+
     from inference.locator import image_camera
+    from inference.parallelogram import complete_corners
 
     if data.image_size is None:
         return None
     try:
-        return image_camera(guidance, *data.image_size)
+        camera = image_camera(cell.guidance, *data.image_size)
     except ValueError as exc:
         raise UsageError(f"{data.root}: {exc}; --no-complete scores them as decoded") from None
+    T_eth_belt = se3.compose(se3.invert(cell.T_base_eth), cell.T_base_belt)
+    return partial(complete_corners, camera=camera, R_eth_belt=T_eth_belt[:3, :3])
 
 
 IMAGE_SUFFIXES = {".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff"}

@@ -100,6 +100,9 @@ def test_the_top_peaks_count_a_corner_scored_under_the_threshold(tmp_path):
 
 
 def test_given_the_camera_a_corner_off_the_plates_parallelogram_is_completed(tmp_path):
+    from functools import partial
+
+    from inference.parallelogram import complete_corners
     from mixline.camera import Camera
 
     # KP0 is a rectangle; BR found 2 px low with the lowest score: 2 / 48.3 = 4.1 % off
@@ -111,7 +114,7 @@ def test_given_the_camera_a_corner_off_the_plates_parallelogram_is_completed(tmp
     ]
     camera = Camera(64, 48, [[60.0, 0, 31.5], [0, 60.0, 23.5], [0, 0, 1]], np.zeros(5))
     plain = evaluate(Planted(planted), data)
-    r = evaluate(Planted(planted), data, camera=camera)
+    r = evaluate(Planted(planted), data, complete=partial(complete_corners, camera=camera))
     assert plain["images_completed"] == 0 and not plain["completed"].any()
     assert r["images_completed"] == 1
     assert r["completed"].tolist() == [[False, False, True, False], [False] * 4]

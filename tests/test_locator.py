@@ -356,7 +356,7 @@ def test_a_corner_off_the_outline_is_set_aside():
 
 
 def test_a_corner_off_the_plates_parallelogram_is_completed_where_the_outline_decides():
-    """BR found 5 working pixels off (2 % of |BL - TR|, past the parallelogram's 1.2 %)
+    """BR found 7.5 working pixels off (1.8 % of |BL - TR|, past the parallelogram's 1.2 %)
     with the lowest score: with the pose from the outline (locate.yaml's edges) it is
     put back from the other three and the outline confirms it: four corners place the
     unit. Without the completion BR is set aside and three do; with a pose from the
@@ -366,7 +366,7 @@ def test_a_corner_off_the_plates_parallelogram_is_completed_where_the_outline_de
     image = (image * 255).round().astype(np.uint8)
     uv = _seen(T)
     off = uv.copy()
-    off[2] += [3.0, 4.0]
+    off[2] += [4.5, 6.0]
     net = PeaksAt(off, scores=(0.97, 0.95, 0.88, 0.96))
     loc = Locator(CELL, net, LocateConfig(pose="edges")).locate(image, LARGE)
     assert loc.completed.tolist() == [False, False, True, False]
@@ -379,7 +379,7 @@ def test_a_corner_off_the_plates_parallelogram_is_completed_where_the_outline_de
     assert d_mm < 0.3 and np.degrees(a_rad) < 0.03, (d_mm, np.degrees(a_rad))
     # The overlay marks it with a square in BR's colour, at the completed position.
     drawn = draw_location(image, loc, WORK, LARGE)
-    q = np.round(loc.uv_px[2]).astype(int) + [6, 0]  # on the square's right side
+    q = np.round(loc.uv_px[2]).astype(int) + np.array([6, 0])  # the square's right side
     assert drawn[q[1], q[0]].tolist() == list(CORNER_BGR[2])
     plain = LocateConfig(pose="edges", complete_parallelogram=False)
     without = Locator(CELL, PeaksAt(off, scores=net.scores), plain).locate(image, LARGE)

@@ -4,9 +4,17 @@ put off completed from the other three, through the lens and back."""
 import numpy as np
 import pytest
 
-from inference.parallelogram import TAU, complete_corners, completions, residuals
+from inference.parallelogram import (
+    TAU,
+    complete_corners,
+    completions,
+    from_belt_plane,
+    residuals,
+    to_belt_plane,
+)
 from mixline import se3
 from mixline.camera import Camera, distort_pixels, project_points, undistort_pixels
+from mixline.cell import T_belt_object_on_belt
 
 # TL, TR, BR, BL of a 10 x 5 rectangle: TL + BR = TR + BL.
 PLATE = np.array([[[0.0, 0.0], [10.0, 0.0], [10.0, 5.0], [0.0, 5.0]]])
@@ -152,4 +160,46 @@ def test_a_larger_tau_leaves_more_alone():
 )
 def test_arrays_of_the_wrong_shape_are_refused(uv, found, score, tau, match):
     with pytest.raises(ValueError, match=match):
-        complete_corners(uv, found, score, NO_LENS, tau)
+        complete_corners(uv, found, score, NO_LENS, tau=tau)
+    with pytest.raises(ValueError, match="R_eth_belt"):
+        complete_corners(
+            np.zeros((1, 4, 2)), np.ones((1, 4), bool), np.ones((1, 4)), NO_LENS, np.eye(2)
+        )
+
+
+def test_the_belt_plane_is_where_a_pixels_ray_meets_it_and_back(guidance):
+    R = se3.Rz(0.3) @ se3.Rx(np.pi + 0.05)  # the belt's axes, a camera 2.9 deg off vertical
+    uv = np.array([[10.0, 20.0], [323.0, 243.0], [600.0, 450.0]])
+    xy = to_belt_plane(uv, guidance.K, R)
+    # The ray through each pixel, in the belt's axes, is a multiple of (x, y, 1).
+    rays = np.linalg.solve(guidance.K, np.c_[uv, np.ones(3)].T).T @ R
+    np.testing.assert_allclose(np.cross(rays, np.c_[xy, np.ones(3)]), 0.0, atol=1e-12)
+    np.testing.assert_allclose(from_belt_plane(xy, guidance.K, R), uv, atol=1e-9)
+
+
+def test_a_camera_off_the_vertical_sees_a_flat_plate_as_one_on_the_belts_plane(cell, catalogue):
+    """Tilted 2 deg from the vertical, the cell's camera sees a flat plate 1.4 % off a
+    parallelogram in its image, past TAU: on the belt's plane it is one, so it is left
+    alone; and a corner put off is completed back to where the camera sees it."""
+    from mixline.camera import scaled_camera
+
+    camera = scaled_camera(cell.guidance, 0.25)
+    product = catalogue.get("large-955")
+    T_eth_belt = se3.make_T(se3.Rx(np.radians(2.0)), [0, 0, 0]) @ se3.compose(
+        se3.invert(cell.T_base_eth), cell.T_base_belt
+    )
+    T = T_eth_belt @ T_belt_object_on_belt(product, np.array([100.0, -80.0]), np.radians(30))
+    seen = camera.project(se3.transform_points(T, product.top_plate_corners_mm))[None]
+    assert camera.in_image(seen[0], margin_px=5).all()
+    ideal = undistort_pixels(seen[0], camera.K, camera.dist)[None]
+    assert residuals(ideal)[0] > TAU
+    R = T_eth_belt[:3, :3]
+    assert residuals(to_belt_plane(ideal[0], camera.K, R)[None])[0] < 1e-9
+    score = np.array([[0.95, 0.9, 0.97, 0.96]])
+    _, completed = complete_corners(seen, np.ones((1, 4), bool), score, camera, R)
+    assert not completed.any()
+    off = seen.copy()
+    off[0, 1] += [-4.0, 3.0]  # TR, the lowest score
+    fixed, completed = complete_corners(off, np.ones((1, 4), bool), score, camera, R)
+    assert completed.tolist() == [[False, True, False, False]]
+    np.testing.assert_allclose(fixed[0, 1], seen[0, 1], atol=1e-6)

@@ -1,14 +1,14 @@
 """Evaluating a corner network on a COCO keypoints folder: loss, PCKm/AP, errors, speed.
 
-Decoding is inference.decode's (3x3 NMS, the 0.8 threshold, sub-pixel peak), and, given
-the guidance camera at the images' size, the plate's parallelogram after it
-(inference.parallelogram: a corner put off completed from the other three), as the
-locate pipeline decodes.
+Decoding is inference.decode's (3x3 NMS, the 0.8 threshold, sub-pixel peak), and, where
+asked, the plate's parallelogram after it (inference.parallelogram: a corner put off
+completed from the other three), as the locate pipeline decodes.
 """
 
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import replace
 from pathlib import Path
 
@@ -17,34 +17,38 @@ import torch
 
 from inference.decode import THRESHOLD, Peaks, called_hidden, decode
 from inference.network import OnnxNetwork
-from inference.parallelogram import complete_corners
-from mixline.camera import Camera
 from models.checkpoint import load_checkpoint
 from models.corner_net import pad_to
 from models.losses import CornerLoss
 from train.data import CocoCorners, DataError, collate
 from train.metrics import corner_errors, pck_ap, reference_lengths
 
+#: A step after decoding: (uv_px (B, 4, 2), found (B, 4), score (B, 4)) -> (uv_px,
+#: completed (B, 4) bool), as inference.parallelogram.complete_corners with its camera
+#: bound (functools.partial).
+Completion = Callable[[np.ndarray, np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]]
+
 
 @torch.no_grad()
 def predict(
-    model, images: torch.Tensor, sigma_cells: float | None = None, camera: Camera | None = None
+    model,
+    images: torch.Tensor,
+    sigma_cells: float | None = None,
+    complete: Completion | None = None,
 ) -> tuple[dict, Peaks, np.ndarray]:
     """images (B, 1, H, W) -> (raw outputs, their Peaks, completed (B, 4) bool).
     sigma_cells: the training targets' width (decoding without offsets; default: the
-    model's ``sigma_cells`` attribute if it has one). camera: the guidance camera at
-    the images' size; given, a corner the plate's parallelogram says is off is
-    completed from the other three (inference.parallelogram; found is the heatmaps'
-    call, as scored) and ``completed`` marks it; None: Peaks as decoded, nothing
-    completed."""
+    model's ``sigma_cells`` attribute if it has one). complete: the plate's
+    parallelogram (Completion; found is the heatmaps' call, as scored), its corners in
+    the Peaks and ``completed`` marking them; None: Peaks as decoded, nothing completed."""
     out = model(pad_to(images))
     offsets = np.asarray(out["offsets"]) if out["offsets"] is not None else None
     sigma = sigma_cells if sigma_cells is not None else getattr(model, "sigma_cells", None)
     heat = np.asarray(out["heatmaps"])
     peaks = decode(heat, offsets, out["stride"], THRESHOLD, sigma, out.get("visibility"))
-    if camera is None:
+    if complete is None:
         return out, peaks, np.zeros(peaks.found.shape, bool)
-    uv, completed = complete_corners(peaks.uv_px, peaks.found, peaks.score, camera)
+    uv, completed = complete(peaks.uv_px, peaks.found, peaks.score)
     return out, replace(peaks, uv_px=uv), completed
 
 
@@ -57,11 +61,11 @@ def evaluate(
     limit: int | None = None,
     timed_images: int = 0,
     sigma_cells: float | None = None,
-    camera: Camera | None = None,
+    complete: Completion | None = None,
 ) -> dict:
     """Metrics over the first ``limit`` images (all by default), decoded by predict()
-    (``camera``: the guidance camera at the images' size, for the plate's parallelogram;
-    None, as training's validation: the corners as decoded).
+    (``complete``: the plate's parallelogram; None, as training's validation: the
+    corners as decoded).
 
     Returns n_images; loss (mean per batch, if loss_fn); pckm, ap, per_corner_pck and
     the counts scored (train.metrics.pck_ap); mean_error_px / median_error_px over the
@@ -84,7 +88,7 @@ def evaluate(
     peaks, completed, losses, has_head = [], [], [], False
     for start in range(0, n, batch):
         images, kp = collate([dataset[i] for i in range(start, min(start + batch, n))])
-        out, p, c = predict(model, images, sigma_cells, camera)
+        out, p, c = predict(model, images, sigma_cells, complete)
         if loss_fn is not None:
             losses.append(float(loss_fn(out, kp)["total"]))
         peaks.append(p)
@@ -100,11 +104,12 @@ def evaluate(
         "has_unit": dataset.has_unit[:n],
     }
     timed = min(timed_images, n)
+    latency = _latency_ms(model, dataset, timed, sigma_cells, complete) if timed else None
     return {
         "n_images": int(n),
         "loss": float(np.mean(losses)) if losses else None,
         **figures(per_image, has_head),
-        "ms_per_image": _latency_ms(model, dataset, timed, sigma_cells, camera) if timed else None,
+        "ms_per_image": latency,
         "has_head": has_head,
         **per_image,
     }
@@ -189,15 +194,15 @@ def _latency_ms(
     dataset: CocoCorners,
     n: int,
     sigma_cells: float | None = None,
-    camera: Camera | None = None,
+    complete: Completion | None = None,
 ) -> float:
     """Median ms per image, batch 1, network and decoding (as evaluate's, sigma_cells
-    and camera included), after two warm-up runs."""
+    and the completion included), after two warm-up runs."""
     times = []
     for i in range(n + 2):
         image = dataset[i % n][0][None]
         t0 = time.perf_counter()
-        predict(model, image, sigma_cells, camera)
+        predict(model, image, sigma_cells, complete)
         times.append(time.perf_counter() - t0)
     return 1000.0 * float(np.median(times[2:]))
 
