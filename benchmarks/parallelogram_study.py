@@ -4,10 +4,10 @@ study: it prints and writes JSON, never asserts; its rule: docs/parallelogram/RU
     .venv/bin/python benchmarks/parallelogram_study.py --data data/test130 ... \\
         [--model models/reference/model.pt] [--cell configs/cell.yaml] [--json OUT.json]
 
-The completion is inference.parallelogram's (`mixline eval` applies it unless told
---no-complete). The network runs once per view; the results with one view (the
-unturned one) and with four (inference.rotations) are each scored as `mixline eval`
-scores them (train.evaluate.figures), without and with the completion.
+The completion is inference.parallelogram's (`mixline eval --complete`), on the belt's
+plane of the cell's guidance camera. The network runs once per view; the results with
+one view (the unturned one) and with four (inference.rotations) are each scored as
+`mixline eval` scores them (train.evaluate.figures), without and with the completion.
 """
 
 from __future__ import annotations

@@ -62,9 +62,13 @@ recheck_mm: 3.0
 # hidden, and the latter's p99 fell from 2.83 to 2.41 mm (docs/turn_check/RULE.md,
 # the README).
 max_turn_sigma_deg: 0.15
-# With the pose from the outline (pose: edges), four corners found that are off a
-# parallelogram once the lens is taken out (1.2 % of |BL - TR| or more) have one put
-# off: the lowest-scored is completed from the other three (inference.parallelogram), and
-# the outline fit judges it as any corner (a tilted unit's, which it does not confirm, is
-# refused with the fit). `mixline eval` applies the same step; false: corners as decoded.
-complete_parallelogram: true
+# true: with the pose from the outline (pose: edges), four corners found that are off a
+# parallelogram on the belt's plane (1.2 % of |BL - TR| or more) have one put off: the
+# lowest-scored is completed from the other three (inference.parallelogram), and the
+# outline fit judges it as any corner (a tilted unit, which looks the same, is refused
+# on the outline). `mixline eval --complete` scores corners so. It takes the network to
+# issue 4's bar with four views, but the pipeline's own answer to a corner put off (set
+# aside, three corners and the outline) places more units: on issue 5's seeds 4 and 16-19
+# (1,049 units) it placed 3 fewer, the 99th percentiles within 0.01 mm and 0.001 deg
+# (docs/parallelogram/RULE_locate.md, README.md). So false: corners as decoded.
+complete_parallelogram: false

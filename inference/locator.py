@@ -89,7 +89,7 @@ class LocateConfig(Strict):
     recheck_reach: Annotated[float, Field(gt=HIDDEN_REACH, lt=1)] = 0.5
     recheck_mm: Annotated[float, Field(ge=0)] = 3.0
     max_turn_sigma_deg: Annotated[float, Field(gt=0)] | None = 0.15
-    complete_parallelogram: bool = True
+    complete_parallelogram: bool = False
 
 
 def load_locate_config(path: Path | str = CONFIG_DIR / "locate.yaml") -> tuple[LocateConfig, Path]:

@@ -382,10 +382,11 @@ def build_parser() -> argparse.ArgumentParser:
         help="CPU threads (default: 4 as the paper's timing, or all if fewer)",
     )
     ev.add_argument(
-        "--no-complete",
+        "--complete",
         action="store_true",
-        help="score the corners as decoded: no corner completed from the plate's "
-        "parallelogram (inference.parallelogram; --cell's guidance camera)",
+        help="complete a corner off the plate's parallelogram from the other three, as the "
+        "locate pipeline's complete_parallelogram (inference.parallelogram; --cell's "
+        "guidance camera and belt); default: the corners as decoded",
     )
     lo = sub.add_parser("locate", help="guidance image(s) -> the unit's pose and gripper targets")
     lo.add_argument(
@@ -731,7 +732,7 @@ def cmd_eval(args: argparse.Namespace) -> dict:
     torch.set_num_threads(args.threads)
     if args.gallery and len(args.data) > 1:
         raise UsageError("--gallery draws one set: give one --data")
-    cell = None if args.no_complete else Cell.load(args.cell)
+    cell = Cell.load(args.cell) if args.complete else None
     try:
         runner = load_runner(args.model, threads=args.threads)
         if args.views > 1:
@@ -772,8 +773,8 @@ def cmd_eval(args: argparse.Namespace) -> dict:
         "model": str(args.model),
         "data": str(args.data[0]) if one else [str(d) for d in args.data],
         "views": args.views,
-        # The plate's parallelogram (inference.parallelogram); null: --no-complete.
-        "complete_tau": None if args.no_complete else TAU,
+        # The plate's parallelogram (inference.parallelogram, --complete); null: not used.
+        "complete_tau": TAU if args.complete else None,
     }
     if one:
         out.update(figures(results[0]))
@@ -803,7 +804,7 @@ def _set_completion(cell: Cell, data):
     try:
         camera = image_camera(cell.guidance, *data.image_size)
     except ValueError as exc:
-        raise UsageError(f"{data.root}: {exc}; --no-complete scores them as decoded") from None
+        raise UsageError(f"{data.root}: {exc} (--complete needs it)") from None
     T_eth_belt = se3.compose(se3.invert(cell.T_base_eth), cell.T_base_belt)
     return partial(complete_corners, camera=camera, R_eth_belt=T_eth_belt[:3, :3])
 

@@ -31,6 +31,7 @@ CATALOGUE = load_catalogue()
 LARGE = CATALOGUE.get("large-955")
 T_ETH_BELT = se3.compose(se3.invert(CELL.T_base_eth), CELL.T_base_belt)
 WORK = scaled_camera(CELL.guidance, 0.25)  # 648 x 486
+ON = LocateConfig(pose="edges", complete_parallelogram=True)  # the plate's parallelogram
 
 
 class PeaksAt:
@@ -359,8 +360,9 @@ def test_a_corner_off_the_plates_parallelogram_is_completed_where_the_outline_de
     """BR found 7.5 working pixels off (1.8 % of |BL - TR|, past the parallelogram's 1.2 %)
     with the lowest score: with the pose from the outline (locate.yaml's edges) it is
     put back from the other three and the outline confirms it: four corners place the
-    unit. Without the completion BR is set aside and three do; with a pose from the
-    corners alone (auto, pnp) it is never completed: a tilted unit looks the same."""
+    unit. Without the completion (locate.yaml's default) BR is set aside and three do;
+    with a pose from the corners alone (auto, pnp) it is never completed: a tilted unit
+    looks the same."""
     T = _unit(xy=(20.0, -20.0), yaw_deg=28.0)
     image = render_plate(LARGE, T, WORK.K, WORK.dist, (WORK.width_px, WORK.height_px))
     image = (image * 255).round().astype(np.uint8)
@@ -368,7 +370,7 @@ def test_a_corner_off_the_plates_parallelogram_is_completed_where_the_outline_de
     off = uv.copy()
     off[2] += [4.5, 6.0]
     net = PeaksAt(off, scores=(0.97, 0.95, 0.88, 0.96))
-    loc = Locator(CELL, net, LocateConfig(pose="edges")).locate(image, LARGE)
+    loc = Locator(CELL, net, ON).locate(image, LARGE)
     assert loc.completed.tolist() == [False, False, True, False]
     np.testing.assert_allclose(loc.uv_px[2], uv[2], atol=0.05)  # a flat plate: exact
     assert loc.located and loc.reason == "" and loc.set_aside_px == {}
@@ -381,16 +383,17 @@ def test_a_corner_off_the_plates_parallelogram_is_completed_where_the_outline_de
     drawn = draw_location(image, loc, WORK, LARGE)
     q = np.round(loc.uv_px[2]).astype(int) + np.array([6, 0])  # the square's right side
     assert drawn[q[1], q[0]].tolist() == list(CORNER_BGR[2])
-    plain = LocateConfig(pose="edges", complete_parallelogram=False)
+    plain = LocateConfig(pose="edges")
     without = Locator(CELL, PeaksAt(off, scores=net.scores), plain).locate(image, LARGE)
     assert not without.completed.any() and set(without.set_aside_px) == {"BR"}
     assert without.located and without.reason.startswith("from 3 corners (BR set aside")
     for pose in ("auto", "pnp"):
-        other = Locator(CELL, PeaksAt(off, scores=net.scores), LocateConfig(pose=pose))
+        config = LocateConfig(pose=pose, complete_parallelogram=True)
+        other = Locator(CELL, PeaksAt(off, scores=net.scores), config)
         assert not other.corners(image).completed.any()
     # Only the corners used take part: with BL called hidden, three are left.
     hidden = PeaksAt(off, seen=[1.0, 1.0, 1.0, 0.2], scores=net.scores)
-    assert not Locator(CELL, hidden, LocateConfig(pose="edges")).corners(image).completed.any()
+    assert not Locator(CELL, hidden, ON).corners(image).completed.any()
 
 
 def test_a_tilted_unit_is_refused_though_its_corners_are_completed():
@@ -404,11 +407,11 @@ def test_a_tilted_unit_is_refused_though_its_corners_are_completed():
         image = (image * 255).round().astype(np.uint8)
         for scores in ((0.97, 0.95, 0.88, 0.96), (0.87, 0.95, 0.98, 0.96)):
             net = PeaksAt(_seen(T), scores=scores)
-            loc = Locator(CELL, net, LocateConfig(pose="edges")).locate(image, LARGE)
+            loc = Locator(CELL, net, ON).locate(image, LARGE)
             assert loc.completed.tolist() == [s == min(scores) for s in scores]
             assert not loc.located and loc.targets == []
             assert loc.reason.startswith("the top plate's outline: "), loc.reason
-            plain = LocateConfig(pose="edges", complete_parallelogram=False)
+            plain = LocateConfig(pose="edges")
             without = Locator(CELL, PeaksAt(_seen(T), scores=scores), plain).locate(image, LARGE)
             assert not without.located and not without.completed.any()
 

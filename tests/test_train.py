@@ -407,10 +407,10 @@ def test_eval_reports_the_issue_keys_and_draws_the_worst(tiny, tmp_path, capsys)
     assert mixline(["eval", "--model", str(onnx_file), "--data", str(tiny), "--views", "4"]) == 0
     four = json.loads(capsys.readouterr().out)
     assert four["views"] == 4 and four["n_images"] == 4
-    assert four["complete_tau"] == 0.012 and 0 <= four["images_completed"] <= 4
-    assert mixline(["eval", "--model", str(onnx_file), "--data", str(tiny), "--no-complete"]) == 0
-    plain = json.loads(capsys.readouterr().out)
-    assert plain["complete_tau"] is None and plain["images_completed"] == 0
+    assert four["complete_tau"] is None and four["images_completed"] == 0
+    assert mixline(["eval", "--model", str(onnx_file), "--data", str(tiny), "--complete"]) == 0
+    completed = json.loads(capsys.readouterr().out)
+    assert completed["complete_tau"] == 0.012 and 0 <= completed["images_completed"] <= 4
     # The images must be the guidance camera's field, at some scale, for the parallelogram.
     small = tmp_path / "small"
     shutil.copytree(tiny, small)
@@ -418,9 +418,11 @@ def test_eval_reports_the_issue_keys_and_draws_the_worst(tiny, tmp_path, capsys)
     for image in coco["images"]:
         image["width"], image["height"] = 648, 400  # not 4:3
     (small / "annotations.json").write_text(json.dumps(coco))
-    assert mixline(["eval", "--model", str(onnx_file), "--data", str(small)]) == 2
+    assert mixline(["eval", "--model", str(onnx_file), "--data", str(small)]) == 0
+    capsys.readouterr()
+    assert mixline(["eval", "--model", str(onnx_file), "--data", str(small), "--complete"]) == 2
     err = capsys.readouterr().err
-    assert "not the guidance camera's" in err and "--no-complete" in err
+    assert "not the guidance camera's" in err and "--complete" in err
     # Two sets: each, and pooled (the same set twice: the same figures, twice the images).
     assert mixline(["eval", "--model", str(onnx_file), "--data", str(tiny), str(tiny)]) == 0
     two = json.loads(capsys.readouterr().out)
