@@ -16,8 +16,12 @@ Where all four corners are found and their residual is ``TAU`` or more, one of t
 is off, and the network's lowest score is the best guess of which one
 (docs/parallelogram/RULE.md: a rule tried on seeds 120-127, measured on 130-137). That
 corner is replaced by its completion, its two neighbours' sum minus the opposite corner,
-put back into the image through the lens. Nothing else changes: an image with a corner not found, or
-whose corners are close to a parallelogram, is left as decoded.
+put back into the image through the lens. Nothing else changes: an image with a corner
+not found, or whose corners are close to a parallelogram, is left as decoded.
+
+Used by `mixline eval --complete` and by the locate pipeline where locate.yaml says
+complete_parallelogram: true (off: on issue 5's sets the pipeline placed fewer units
+with it; docs/parallelogram/README.md).
 """
 
 from __future__ import annotations
