@@ -30,7 +30,6 @@ from ensemble_eval import summary  # noqa: E402
 from inference.locator import image_camera  # noqa: E402
 from inference.parallelogram import TAU, complete_corners  # noqa: E402
 from inference.rotations import RotationEnsemble  # noqa: E402
-from mixline import se3  # noqa: E402
 from mixline.cell import Cell  # noqa: E402
 from train.data import CocoCorners, collate  # noqa: E402
 from train.evaluate import figures, load_runner, predict  # noqa: E402
@@ -48,7 +47,7 @@ def main() -> None:
     net = load_runner(args.model)
     views = {"views1": net, "views4": RotationEnsemble(net, 4)}
     cell = Cell.load(args.cell)
-    R_eth_belt = se3.compose(se3.invert(cell.T_base_eth), cell.T_base_belt)[:3, :3]
+    R_eth_belt = cell.T_eth_belt[:3, :3]
     per = {v: {k: [] for k in ("pred_uv", "found", "score", "seen")} for v in views}
     keypoints, has_unit, sizes = [], [], set()
     for path in args.data:
@@ -81,12 +80,12 @@ def main() -> None:
             arrays["pred_uv"], arrays["found"], arrays["score"], camera, R_eth_belt
         )
         changed = completed.any(axis=1)
+        missed = int(((keypoints[..., 2] == 2) & ~arrays["found"]).sum())
         for label, uv, n_changed in (
             ("as_decoded", arrays["pred_uv"], 0),
             ("completed", fixed, int(changed.sum())),
         ):
             result = figures({**base, "pred_uv": uv}, has_head=False)
-            missed = int(((keypoints[..., 2] == 2) & ~arrays["found"]).sum())
             out[f"{name}_{label}"] = summary(
                 result,
                 missed_corners=missed,

@@ -409,7 +409,7 @@ class Locator:
         self.cell = cell
         self.config = config = config or LocateConfig()
         self.network = network if config.views == 1 else RotationEnsemble(network, config.views)
-        self.T_eth_belt = se3.compose(se3.invert(cell.T_base_eth), cell.T_base_belt)
+        self.T_eth_belt = cell.T_eth_belt
         scale = config.working_width_px / cell.guidance.width_px
         self.working_hw = (round(cell.guidance.height_px * scale), config.working_width_px)
 
@@ -437,20 +437,21 @@ class Locator:
         peaks = decode(heat, offsets, out["stride"], THRESHOLD, sigma_cells=sigma, visibility=vis)
         r = np.array([ww / w, wh / h])
         uv = (peaks.uv_px[0] + 0.5) / r - 0.5
-        score, seen = peaks.score[0], peaks.seen[0]
-        completed = np.zeros(4, bool)
+        found = Found(
+            uv, peaks.score[0], camera, float(r[0]), {}, grey, peaks.seen[0], peaks.cell[0]
+        )
         # Corners off a parallelogram are a corner put off or a unit tilted: only the
         # outline tells which (a completed corner it does not confirm is set aside, and
         # the tilt is the outline's), so a pose from the corners alone gets them as found.
         if self.config.complete_parallelogram and self.config.pose == "edges":
-            used = (score > THRESHOLD) & ~called_hidden(score, seen)  # Found.found
-            R_eth_belt = self.T_eth_belt[:3, :3]
-            fixed, done = complete_corners(uv[None], used[None], score[None], camera, R_eth_belt)
-            uv, completed = fixed[0], done[0]
+            fixed, done = complete_corners(
+                uv[None], found.found[None], found.score[None], camera, self.T_eth_belt[:3, :3]
+            )
+            found.uv_px, found.completed = fixed[0], done[0]
         t3 = time.perf_counter()
         timing = {"preprocess": t1 - t0, "network": t2 - t1, "decode": t3 - t2}
-        ms = {k: 1000 * v for k, v in timing.items()}
-        return Found(uv, score, camera, float(r[0]), ms, grey, seen, peaks.cell[0], completed)
+        found.timing_ms = {k: 1000 * v for k, v in timing.items()}
+        return found
 
     def locate(self, image: Any, product: Product) -> Location:
         """The unit of type ``product`` in ``image``: a Location (never raises for what

@@ -53,6 +53,11 @@ class Cell:
     extra_guidance: tuple[GuidanceView, ...] = ()
 
     @property
+    def T_eth_belt(self) -> np.ndarray:
+        """(4, 4) mm: the belt frame in the (first) guidance camera's."""
+        return se3.compose(se3.invert(self.T_base_eth), self.T_base_belt)
+
+    @property
     def views(self) -> tuple[GuidanceView, ...]:
         """Every guidance camera, the first one first."""
         return (GuidanceView("guidance", self.guidance, self.T_base_eth), *self.extra_guidance)

@@ -169,7 +169,7 @@ def cmd_cycle(args: argparse.Namespace, cell: Cell, catalogue: Catalogue) -> dic
     on the belt), not yet measured: the guidance image and the corner network come later."""
     product = _product(catalogue, args.product)
     T_belt_object = T_belt_object_on_belt(product, [args.x_mm, args.y_mm], np.radians(args.yaw_deg))
-    T_eth_object = se3.compose(se3.invert(cell.T_base_eth), cell.T_base_belt, T_belt_object)
+    T_eth_object = se3.compose(cell.T_eth_belt, T_belt_object)
     uv = cell.guidance.project(se3.transform_points(T_eth_object, product.top_plate_corners_mm))
     sols = product_targets(cell, product, T_eth_object)
     return {
@@ -805,8 +805,7 @@ def _set_completion(cell: Cell, data):
         camera = image_camera(cell.guidance, *data.image_size)
     except ValueError as exc:
         raise UsageError(f"{data.root}: {exc} (--complete needs it)") from None
-    T_eth_belt = se3.compose(se3.invert(cell.T_base_eth), cell.T_base_belt)
-    return partial(complete_corners, camera=camera, R_eth_belt=T_eth_belt[:3, :3])
+    return partial(complete_corners, camera=camera, R_eth_belt=cell.T_eth_belt[:3, :3])
 
 
 IMAGE_SUFFIXES = {".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff"}

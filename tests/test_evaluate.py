@@ -99,7 +99,7 @@ def test_the_top_peaks_count_a_corner_scored_under_the_threshold(tmp_path):
     assert r["top_peak"]["pckm"]["0.005"] == 1.0  # but its peak is where BL is
 
 
-def test_given_the_camera_a_corner_off_the_plates_parallelogram_is_completed(tmp_path):
+def test_with_the_completion_a_corner_off_the_plates_parallelogram_is_completed(tmp_path):
     from functools import partial
 
     from inference.parallelogram import complete_corners
